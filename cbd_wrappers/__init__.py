@@ -1,0 +1,70 @@
+"""cbd_wrappers: Cognitive Belief-Driven RL as framework-agnostic Gymnasium wrappers.
+
+The public API:
+
+* :class:`BeliefStore`: categorise observations, learn per-category beliefs over actions, look
+  up priors (numpy or torch), save/load without pickle.
+* :class:`CBDBeliefWrapper` and :class:`CBDBeliefVectorWrapper`: feed a store from an env and put
+  ``info["cbd"]`` in every info dict.
+* schedules (β, ε, temperature) and the smoothed Bellman strategies of Table 2.
+"""
+
+from cbd_wrappers.beliefs import FrequencyBelief, GaussianBelief, gaussian_posterior
+from cbd_wrappers.categories import ConceptualCategories, OnlineKMeans
+from cbd_wrappers.features import (
+    OneHotFeaturizer,
+    PixelFeaturizer,
+    RunningNormalizer,
+    make_featurizer,
+)
+from cbd_wrappers.schedules import (
+    ConstantSchedule,
+    CosineSchedule,
+    ExponentialSchedule,
+    LinearSchedule,
+    Schedule,
+    make_schedule,
+)
+from cbd_wrappers.smoothing import (
+    SMOOTHINGS,
+    bayesian,
+    clipped_max,
+    clipped_softmax,
+    expected_value,
+    greedy,
+    smooth,
+    softmax,
+)
+from cbd_wrappers.store import BeliefStore
+from cbd_wrappers.wrappers import CBDBeliefVectorWrapper, CBDBeliefWrapper
+
+__version__ = "0.1.0"
+
+__all__ = [
+    "SMOOTHINGS",
+    "BeliefStore",
+    "CBDBeliefVectorWrapper",
+    "CBDBeliefWrapper",
+    "ConceptualCategories",
+    "ConstantSchedule",
+    "CosineSchedule",
+    "ExponentialSchedule",
+    "FrequencyBelief",
+    "GaussianBelief",
+    "LinearSchedule",
+    "OneHotFeaturizer",
+    "OnlineKMeans",
+    "PixelFeaturizer",
+    "RunningNormalizer",
+    "Schedule",
+    "bayesian",
+    "clipped_max",
+    "clipped_softmax",
+    "expected_value",
+    "gaussian_posterior",
+    "greedy",
+    "make_featurizer",
+    "make_schedule",
+    "smooth",
+    "softmax",
+]

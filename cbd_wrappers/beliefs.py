@@ -1,0 +1,216 @@
+"""Per-category beliefs over actions (Def. 4.3): frequencies (Prop. 4.6) and Gaussians (Prop. 4.7).
+
+Both keep O(K·A) sufficient statistics, take batched updates, and answer batched lookups with a
+gather.  Forgetting (``decay`` in (0, 1]) is applied once per observed pair, to every category,
+so a batch of B pairs gives exactly the same result as B single updates in a row.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def _decay_weights(n: int, decay: float) -> np.ndarray:
+    """Weight of pair i of a batch of n after the remaining pairs have been forgotten over."""
+    if decay == 1.0:
+        return np.ones(n, dtype=np.float64)
+    return decay ** np.arange(n - 1, -1, -1, dtype=np.float64)
+
+
+def _check_decay(decay: float) -> float:
+    decay = float(decay)
+    if not 0.0 < decay <= 1.0:
+        raise ValueError(f"decay must be in (0, 1], got {decay}")
+    return decay
+
+
+def gaussian_posterior(
+    prior_mean: np.ndarray,
+    prior_var: np.ndarray,
+    obs_mean: np.ndarray,
+    obs_var: np.ndarray,
+    n: np.ndarray | float = 1.0,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Conjugate update of a Gaussian mean with known noise (eqs. 10–11, Table 2).
+
+    With ``n`` observations of mean ``obs_mean`` and per-observation variance ``obs_var``, the
+    observed mean has variance ``obs_var / n``, and eqs. 10–11 read
+    ``μ = (σ²_p·x̄ + (σ²_o/n)·μ_p) / (σ²_p + σ²_o/n)`` and ``σ² = (1/σ²_p + n/σ²_o)^-1``.
+    ``n = 1`` is the paper's single-round form.
+
+    Example:
+        >>> mu, var = gaussian_posterior(0.0, 1.0, 2.0, 1.0)
+        >>> float(mu), float(var)
+        (1.0, 0.5)
+    """
+    n = np.asarray(n, dtype=np.float64)
+    precision = 1.0 / np.asarray(prior_var, np.float64) + n / np.asarray(obs_var, np.float64)
+    var = 1.0 / precision
+    mean = var * (np.asarray(prior_mean) / prior_var + n * np.asarray(obs_mean) / obs_var)
+    return mean, var
+
+
+class FrequencyBelief:
+    """Action frequencies per category with Dirichlet smoothing (Prop. 4.6).
+
+    ``P_k(a) = (f_k(a) + α₀) / (Σ_b f_k(b) + A·α₀)``, so a category never seen is uniform and the
+    ratio is never 0/0.  ``f`` is an exponentially forgotten count when ``decay < 1``.
+
+    Example:
+        >>> b = FrequencyBelief(n_categories=2, n_actions=3, alpha0=1.0)
+        >>> b.update(np.array([0, 0, 0]), np.array([2, 2, 1]))
+        >>> b.prior(np.array([0, 1])).astype(float).round(3).tolist()
+        [[0.167, 0.333, 0.5], [0.333, 0.333, 0.333]]
+    """
+
+    def __init__(
+        self, n_categories: int, n_actions: int, alpha0: float = 1.0, decay: float = 1.0
+    ) -> None:
+        if not float(alpha0) > 0.0:
+            raise ValueError(f"alpha0 must be > 0 (Dirichlet smoothing), got {alpha0}")
+        self.n_categories, self.n_actions = int(n_categories), int(n_actions)
+        self.alpha0 = float(alpha0)
+        self.decay = _check_decay(decay)
+        self.counts = np.zeros((self.n_categories, self.n_actions), dtype=np.float64)
+        self._table: np.ndarray | None = None
+
+    def update(self, categories: np.ndarray, actions: np.ndarray) -> None:
+        w = _decay_weights(len(categories), self.decay)
+        if self.decay != 1.0:
+            self.counts *= self.decay ** len(categories)
+        flat = categories * self.n_actions + actions
+        self.counts += np.bincount(flat, weights=w, minlength=self.counts.size).reshape(
+            self.counts.shape
+        )
+        self._table = None
+
+    def table(self) -> np.ndarray:
+        """(K, A) float32 prior for every category (cached until the next update)."""
+        if self._table is None:
+            smoothed = self.counts + self.alpha0
+            self._table = (smoothed / smoothed.sum(axis=1, keepdims=True)).astype(np.float32)
+        return self._table
+
+    def prior(self, categories: np.ndarray) -> np.ndarray:
+        return self.table()[categories]
+
+    def state_dict(self) -> dict[str, np.ndarray]:
+        return {"counts": self.counts}
+
+    def load_state_dict(self, state: dict[str, np.ndarray]) -> None:
+        counts = np.asarray(state["counts"], dtype=np.float64)
+        if counts.shape != self.counts.shape:
+            raise ValueError(
+                f"belief counts have shape {counts.shape}, expected {self.counts.shape}"
+            )
+        if not np.isfinite(counts).all() or (counts < 0).any():
+            raise ValueError("belief counts must be finite and non-negative")
+        self.counts = counts.copy()
+        self._table = None
+
+
+class GaussianBelief:
+    """A diagonal Gaussian belief over pre-squash actions for each category (Prop. 4.7).
+
+    The sufficient statistics per category are the (forgotten) number of actions ``n_k``, their
+    sum and their sum of squares.  From them:
+
+    * ``s²_k``: the within-category action variance, floored at ``var_floor``; it is the
+      observation noise σ²_obs of eqs. 10–11.
+    * the posterior over the category mean, by :func:`gaussian_posterior` from the base prior
+      ``N(prior_mean, prior_var)``. With ``decay < 1`` the data's weight ``n_k`` is forgotten
+      before each new pair, which inflates the posterior variance the next update starts from,
+      so it never collapses.
+    * the prior handed to algorithms: the posterior predictive ``N(μ_post, σ²_post + s²_k)``.
+      A variance over the mean alone would shrink to zero and remove all exploration.
+
+    Example:
+        >>> b = GaussianBelief(n_categories=1, action_dim=1, prior_var=1.0, var_floor=1e-3)
+        >>> b.update(np.array([0, 0]), np.array([[1.0], [3.0]]))
+        >>> mean, var = b.prior(np.array([0]))
+        >>> round(float(mean[0, 0]), 4), round(float(var[0, 0]), 4)
+        (1.3333, 1.3333)
+    """
+
+    def __init__(
+        self,
+        n_categories: int,
+        action_dim: int,
+        prior_mean: float = 0.0,
+        prior_var: float = 1.0,
+        var_floor: float = 1e-2,
+        decay: float = 1.0,
+    ) -> None:
+        if not float(prior_var) > 0.0 or not float(var_floor) > 0.0:
+            raise ValueError("prior_var and var_floor must be > 0")
+        self.n_categories, self.action_dim = int(n_categories), int(action_dim)
+        self.prior_mean, self.prior_var = float(prior_mean), float(prior_var)
+        self.var_floor = float(var_floor)
+        self.decay = _check_decay(decay)
+        k, d = self.n_categories, self.action_dim
+        self.n = np.zeros(k, dtype=np.float64)
+        self.sum = np.zeros((k, d), dtype=np.float64)
+        self.sum_sq = np.zeros((k, d), dtype=np.float64)
+        self._table: tuple[np.ndarray, np.ndarray] | None = None
+
+    def update(self, categories: np.ndarray, actions: np.ndarray) -> None:
+        w = _decay_weights(len(categories), self.decay)
+        if self.decay != 1.0:
+            factor = self.decay ** len(categories)
+            self.n *= factor
+            self.sum *= factor
+            self.sum_sq *= factor
+        a = actions.astype(np.float64)
+        k = self.n_categories
+        onehot = np.zeros((len(categories), k), dtype=np.float64)
+        onehot[np.arange(len(categories)), categories] = w
+        self.n += onehot.sum(axis=0)
+        self.sum += onehot.T @ a
+        self.sum_sq += onehot.T @ (a * a)
+        self._table = None
+
+    def within_variance(self) -> np.ndarray:
+        """(K, D) s²_k, the floored within-category action variance (prior_var where unseen)."""
+        n = self.n[:, None]
+        safe = np.maximum(n, 1e-12)
+        mean = self.sum / safe
+        var = np.where(n > 0, self.sum_sq / safe - mean * mean, self.prior_var)
+        return np.maximum(var, self.var_floor)
+
+    def posterior(self) -> tuple[np.ndarray, np.ndarray]:
+        """(K, D) mean and variance of the posterior over each category's mean action."""
+        n = self.n[:, None]
+        obs_mean = self.sum / np.maximum(n, 1e-12)
+        return gaussian_posterior(
+            self.prior_mean, self.prior_var, obs_mean, self.within_variance(), n
+        )
+
+    def table(self) -> tuple[np.ndarray, np.ndarray]:
+        """(K, D) float32 predictive mean and variance (cached until the next update)."""
+        if self._table is None:
+            mean, var = self.posterior()
+            predictive = np.maximum(var + self.within_variance(), self.var_floor)
+            self._table = (mean.astype(np.float32), predictive.astype(np.float32))
+        return self._table
+
+    def prior(self, categories: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        mean, var = self.table()
+        return mean[categories], var[categories]
+
+    def state_dict(self) -> dict[str, np.ndarray]:
+        return {"n": self.n, "sum": self.sum, "sum_sq": self.sum_sq}
+
+    def load_state_dict(self, state: dict[str, np.ndarray]) -> None:
+        k, d = self.n_categories, self.action_dim
+        for key, shape in (("n", (k,)), ("sum", (k, d)), ("sum_sq", (k, d))):
+            value = np.asarray(state[key], dtype=np.float64)
+            if value.shape != shape:
+                raise ValueError(f"belief {key} has shape {value.shape}, expected {shape}")
+            if not np.isfinite(value).all():
+                raise ValueError(f"belief {key} holds NaN or inf")
+        if (np.asarray(state["n"]) < 0).any():
+            raise ValueError("belief n must be non-negative")
+        self.n = np.array(state["n"], dtype=np.float64)
+        self.sum = np.array(state["sum"], dtype=np.float64)
+        self.sum_sq = np.array(state["sum_sq"], dtype=np.float64)
+        self._table = None

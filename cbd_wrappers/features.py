@@ -1,0 +1,292 @@
+"""Featurisers: map a batch of raw observations to a (B, d) float32 feature matrix for CCF.
+
+Every featuriser is a callable ``obs_batch -> (B, d) float32``.  The built-in ones also expose
+``update(obs_batch)`` (learn running statistics), ``freeze()``, and ``state_dict()`` /
+``load_state_dict()`` made only of numpy arrays, so a :class:`~cbd_wrappers.store.BeliefStore`
+can persist them without pickle.  A custom featuriser may be any plain callable.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any, Protocol, runtime_checkable
+
+import numpy as np
+from gymnasium import spaces
+from sklearn.random_projection import GaussianRandomProjection
+
+FeaturizerFn = Callable[[np.ndarray], np.ndarray]
+
+SUPPORTED_OBSERVATION_SPACES = "Box (vectors or images), Discrete, MultiDiscrete, MultiBinary"
+
+
+@runtime_checkable
+class StatefulFeaturizer(Protocol):
+    """The interface of the built-in featurisers (a custom one need only be callable)."""
+
+    dim: int
+    stateless: bool
+
+    def __call__(self, obs: np.ndarray) -> np.ndarray: ...
+
+    def update(self, obs: np.ndarray) -> None: ...
+
+    def freeze(self) -> None: ...
+
+    def state_dict(self) -> dict[str, np.ndarray]: ...
+
+    def load_state_dict(self, state: dict[str, np.ndarray]) -> None: ...
+
+
+class RunningNormalizer:
+    """Flatten, then standardise with a running mean and variance (Chan's parallel update).
+
+    The statistics are learnt until :meth:`freeze` is called.  The store freezes them at the first
+    k-means fit, so that the feature space the centroids live in never moves under them.
+
+    Example:
+        >>> f = RunningNormalizer((3,))
+        >>> f.update(np.array([[0.0, 1.0, 2.0], [2.0, 3.0, 4.0]]))
+        >>> f(np.array([[1.0, 2.0, 3.0]])).round(3).tolist()
+        [[0.0, 0.0, 0.0]]
+    """
+
+    def __init__(self, shape: tuple[int, ...], epsilon: float = 1e-8, clip: float = 10.0) -> None:
+        self.dim = int(np.prod(shape)) if len(shape) else 1
+        self.epsilon = epsilon
+        self.clip = clip
+        self.mean = np.zeros(self.dim, dtype=np.float64)
+        self.var = np.ones(self.dim, dtype=np.float64)
+        self.count = 0.0
+        self.frozen = False
+        self.stateless = False
+        self._refresh()
+
+    def _refresh(self) -> None:
+        self._mean32 = self.mean.astype(np.float32)
+        self._inv_std32 = (1.0 / np.sqrt(self.var + self.epsilon)).astype(np.float32)
+
+    def update(self, obs: np.ndarray) -> None:
+        if self.frozen:
+            return
+        x = obs.reshape(len(obs), -1).astype(np.float64)
+        n = len(x)
+        if n == 0:
+            return
+        b_mean, b_var = x.mean(axis=0), x.var(axis=0)
+        total = self.count + n
+        delta = b_mean - self.mean
+        self.mean = self.mean + delta * n / total
+        m2 = self.var * self.count + b_var * n + delta**2 * self.count * n / total
+        self.var = m2 / total
+        self.count = total
+        self._refresh()
+
+    def freeze(self) -> None:
+        self.frozen = True
+
+    def __call__(self, obs: np.ndarray) -> np.ndarray:
+        x = obs.reshape(len(obs), -1).astype(np.float32, copy=False)
+        return np.clip((x - self._mean32) * self._inv_std32, -self.clip, self.clip)
+
+    def state_dict(self) -> dict[str, np.ndarray]:
+        return {
+            "mean": self.mean,
+            "var": self.var,
+            "count": np.array(self.count),
+            "frozen": np.array(self.frozen),
+        }
+
+    def load_state_dict(self, state: dict[str, np.ndarray]) -> None:
+        mean, var = np.asarray(state["mean"], np.float64), np.asarray(state["var"], np.float64)
+        if mean.shape != (self.dim,) or var.shape != (self.dim,):
+            raise ValueError(f"normaliser state has shape {mean.shape}, expected ({self.dim},)")
+        self.mean, self.var = mean.copy(), var.copy()
+        self.count = float(state["count"])
+        self.frozen = bool(state["frozen"])
+        self._refresh()
+
+
+class PixelFeaturizer:
+    """Average-pool image observations to a small grid, then apply a fixed random projection.
+
+    The two largest axes of the observation are taken as the spatial ones, so (H, W, C),
+    (C, H, W) and stacked frames such as (4, 84, 84) all work.  The projection matrix comes from
+    scikit-learn's :class:`~sklearn.random_projection.GaussianRandomProjection` and is fixed by
+    ``seed``; it is applied as one matrix product per batch.
+
+    Example:
+        >>> f = PixelFeaturizer((4, 84, 84), grid=(6, 6), n_components=16, seed=0)
+        >>> f(np.zeros((2, 4, 84, 84), dtype=np.uint8)).shape
+        (2, 16)
+    """
+
+    def __init__(
+        self,
+        obs_shape: tuple[int, ...],
+        grid: tuple[int, int] = (8, 8),
+        n_components: int = 32,
+        scale: float = 1.0 / 255.0,
+        seed: int = 0,
+    ) -> None:
+        if len(obs_shape) < 2:
+            raise ValueError(f"an image observation needs at least 2 axes, got shape {obs_shape}")
+        self.obs_shape = tuple(int(s) for s in obs_shape)
+        self.scale = float(scale)
+        spatial = sorted(np.argsort(self.obs_shape, kind="stable")[-2:].tolist())
+        self._spatial = tuple(spatial)
+        self._channel_axes = tuple(i for i in range(len(obs_shape)) if i not in spatial)
+        gh, gw = (min(g, self.obs_shape[a]) for g, a in zip(grid, spatial, strict=True))
+        self.grid = (gh, gw)
+        # Crop to a multiple of the grid so pooling is one reshape + mean, with no Python loop.
+        self._crop = (self.obs_shape[spatial[0]] // gh * gh, self.obs_shape[spatial[1]] // gw * gw)
+        n_channels = int(np.prod([self.obs_shape[i] for i in self._channel_axes])) or 1
+        self.pooled_dim = gh * gw * n_channels
+        self.dim = min(int(n_components), self.pooled_dim)
+        projection = GaussianRandomProjection(n_components=self.dim, random_state=seed)
+        projection.fit(np.zeros((1, self.pooled_dim), dtype=np.float32))
+        self.components = np.ascontiguousarray(projection.components_.T, dtype=np.float32)
+        self.stateless = True
+
+    def pool(self, obs: np.ndarray) -> np.ndarray:
+        """(B, *obs_shape) -> (B, pooled_dim) float32 block averages."""
+        b = len(obs)
+        order = (0, *(1 + a for a in self._channel_axes), *(1 + a for a in self._spatial))
+        x = np.transpose(obs, order)[..., : self._crop[0], : self._crop[1]]
+        gh, gw = self.grid
+        x = x.reshape(b, -1, gh, self._crop[0] // gh, gw, self._crop[1] // gw)
+        return x.mean(axis=(3, 5), dtype=np.float32).reshape(b, -1) * np.float32(self.scale)
+
+    def __call__(self, obs: np.ndarray) -> np.ndarray:
+        return self.pool(obs) @ self.components
+
+    def update(self, obs: np.ndarray) -> None:
+        """Stateless: the projection is fixed at construction."""
+
+    def freeze(self) -> None:
+        """Stateless: nothing to freeze."""
+
+    def state_dict(self) -> dict[str, np.ndarray]:
+        return {"components": self.components}
+
+    def load_state_dict(self, state: dict[str, np.ndarray]) -> None:
+        components = np.asarray(state["components"], dtype=np.float32)
+        if components.shape != self.components.shape:
+            raise ValueError(
+                f"projection has shape {components.shape}, expected {self.components.shape}"
+            )
+        self.components = np.ascontiguousarray(components)
+
+
+class OneHotFeaturizer:
+    """One-hot encode ``Discrete`` or ``MultiDiscrete`` observations (concatenated per factor).
+
+    Example:
+        >>> OneHotFeaturizer([3])(np.array([0, 2])).tolist()
+        [[1.0, 0.0, 0.0], [0.0, 0.0, 1.0]]
+    """
+
+    def __init__(self, nvec: list[int] | np.ndarray, start: list[int] | np.ndarray | None = None):
+        self.nvec = np.asarray(nvec, dtype=np.int64).reshape(-1)
+        self.start = np.zeros_like(self.nvec) if start is None else np.asarray(start).reshape(-1)
+        self._offsets = np.concatenate([[0], np.cumsum(self.nvec)[:-1]])
+        self.dim = int(self.nvec.sum())
+        self.stateless = True
+
+    def __call__(self, obs: np.ndarray) -> np.ndarray:
+        idx = np.asarray(obs, dtype=np.int64).reshape(len(obs), -1) - self.start + self._offsets
+        out = np.zeros((len(obs), self.dim), dtype=np.float32)
+        np.put_along_axis(out, idx, 1.0, axis=1)
+        return out
+
+    def update(self, obs: np.ndarray) -> None:
+        """Stateless."""
+
+    def freeze(self) -> None:
+        """Stateless."""
+
+    def state_dict(self) -> dict[str, np.ndarray]:
+        return {}
+
+    def load_state_dict(self, state: dict[str, np.ndarray]) -> None:
+        """Stateless."""
+
+
+class CallableFeaturizer:
+    """Adapt a user callable ``obs_batch -> (B, d)`` to the featuriser interface.
+
+    Its output is checked: it must be two-dimensional with one row per observation and finite.
+    """
+
+    def __init__(self, fn: FeaturizerFn) -> None:
+        self.fn = fn
+        self.dim = -1
+        self.stateless = True
+
+    def __call__(self, obs: np.ndarray) -> np.ndarray:
+        x = np.asarray(self.fn(obs), dtype=np.float32)
+        if x.ndim != 2 or len(x) != len(obs):
+            raise ValueError(
+                f"custom featurizer must return a (B, d) array for B={len(obs)} observations, "
+                f"got shape {x.shape}"
+            )
+        if self.dim not in (-1, x.shape[1]):
+            raise ValueError(f"custom featurizer changed its output width from {self.dim}")
+        if not np.isfinite(x).all():
+            raise ValueError("custom featurizer returned NaN or inf features")
+        self.dim = x.shape[1]
+        return x
+
+    def update(self, obs: np.ndarray) -> None:
+        """A plain callable keeps no statistics."""
+
+    def freeze(self) -> None:
+        """A plain callable keeps no statistics."""
+
+    def state_dict(self) -> dict[str, np.ndarray]:
+        return {}
+
+    def load_state_dict(self, state: dict[str, np.ndarray]) -> None:
+        """A plain callable keeps no statistics."""
+
+
+def is_image_space(space: spaces.Space[Any]) -> bool:
+    """A uint8 Box with at least two axes of size >= 8 is treated as pixels."""
+    if not isinstance(space, spaces.Box) or space.dtype != np.uint8 or len(space.shape) < 2:
+        return False
+    return sorted(space.shape)[-2] >= 8
+
+
+def make_featurizer(
+    observation_space: spaces.Space[Any], featurizer: str | FeaturizerFn = "auto", seed: int = 0
+) -> Any:
+    """Choose the featuriser for ``observation_space`` (``"auto"``), or wrap a custom callable.
+
+    ``featurizer`` may be ``"auto"``, ``"normalize"``, ``"pixels"``, ``"onehot"`` or a callable.
+    Raises ``TypeError`` for spaces that have no built-in featuriser.
+    """
+    if callable(featurizer):
+        return CallableFeaturizer(featurizer)
+    kinds = ("auto", "normalize", "pixels", "onehot")
+    if featurizer not in kinds:
+        raise ValueError(f"featurizer must be one of {kinds} or a callable, got {featurizer!r}")
+    space = observation_space
+    if isinstance(space, spaces.Box):
+        if featurizer == "pixels" or (featurizer == "auto" and is_image_space(space)):
+            return PixelFeaturizer(space.shape, seed=seed)
+        if featurizer in ("auto", "normalize"):
+            return RunningNormalizer(space.shape)
+    elif isinstance(space, spaces.Discrete) and featurizer in ("auto", "onehot"):
+        return OneHotFeaturizer([int(space.n)], [int(space.start)])
+    elif isinstance(space, spaces.MultiDiscrete) and featurizer in ("auto", "onehot"):
+        return OneHotFeaturizer(space.nvec, getattr(space, "start", None))
+    elif isinstance(space, spaces.MultiBinary) and featurizer in ("auto", "normalize"):
+        return RunningNormalizer(tuple(np.atleast_1d(space.shape)))
+    if featurizer != "auto":
+        raise TypeError(f"featurizer {featurizer!r} does not apply to {space}")
+    raise TypeError(
+        f"unsupported observation space {type(space).__name__}: the built-in featurisers handle "
+        f"{SUPPORTED_OBSERVATION_SPACES}. For other spaces pass featurizer=<callable mapping a "
+        "batch of observations to a (B, d) float array>, or flatten the space first "
+        "(e.g. gymnasium.wrappers.FlattenObservation)."
+    )

@@ -1,0 +1,477 @@
+"""BeliefStore: the service that wrappers and learners share.
+
+It categorises observations (CCF), keeps a belief over actions for each category, and answers
+batched prior lookups. All state is numpy arrays; it saves to one ``.npz`` file with a JSON header
+and never uses pickle.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import zipfile
+from typing import Any
+
+import numpy as np
+import torch
+from gymnasium import spaces
+
+from cbd_wrappers.beliefs import FrequencyBelief, GaussianBelief
+from cbd_wrappers.categories import ConceptualCategories
+from cbd_wrappers.features import FeaturizerFn, make_featurizer
+
+FORMAT = "cbd-rl/belief-store"
+FORMAT_VERSION = 1
+# Keeps atanh finite at the edges of a bounded action space: |u| <= atanh(1 - 1e-6) ≈ 7.25.
+_SQUASH_EPS = 1e-6
+
+
+class BeliefStore:
+    """Categorise observations and keep a per-category belief over actions.
+
+    * Discrete actions: :class:`~cbd_wrappers.beliefs.FrequencyBelief`; ``prior(k)`` is (B, A)
+      float32 with rows that sum to 1.
+    * Box actions: :class:`~cbd_wrappers.beliefs.GaussianBelief` over pre-squash actions
+      (``atanh`` of the action rescaled to [-1, 1] when the box is bounded); ``prior(k)`` is
+      ``(mean, var)``, each (B, D) float32, with ``var >= var_floor``.
+
+    Bad input (NaN/inf, wrong shapes, out-of-range actions) raises ``ValueError`` before any state
+    changes. ``freeze()`` stops all learning, as for Gymnasium's ``NormalizeObservation``.
+
+    Example:
+        >>> import gymnasium as gym
+        >>> env = gym.make("CartPole-v1")
+        >>> store = BeliefStore(env.observation_space, env.action_space, n_categories=4,
+        ...                     warmup=64, seed=0)
+        >>> obs = np.random.default_rng(0).normal(size=(64, 4)).astype(np.float32)
+        >>> store.observe(obs, np.zeros(64, dtype=np.int64))
+        >>> store.prior(store.categorize(obs[:2])).shape
+        (2, 2)
+        >>> sum(row["count"] for row in store.summary())
+        64
+    """
+
+    def __init__(
+        self,
+        observation_space: spaces.Space[Any],
+        action_space: spaces.Space[Any],
+        n_categories: int = 16,
+        warmup: int = 1_000,
+        refit_every: int = 10_000,
+        featurizer: str | FeaturizerFn = "auto",
+        alpha0: float = 1.0,
+        decay: float = 1.0,
+        seed: int = 0,
+        *,
+        prior_var: float = 1.0,
+        var_floor: float = 1e-2,
+    ) -> None:
+        self.observation_space = observation_space
+        self.action_space = action_space
+        self.n_categories = int(n_categories)
+        self.seed = int(seed)
+        self._featurizer_kind = "custom" if callable(featurizer) else str(featurizer)
+        self._config = {
+            "n_categories": self.n_categories,
+            "warmup": int(warmup),
+            "refit_every": int(refit_every),
+            "alpha0": float(alpha0),
+            "decay": float(decay),
+            "seed": self.seed,
+            "prior_var": float(prior_var),
+            "var_floor": float(var_floor),
+        }
+        self.belief: FrequencyBelief | GaussianBelief
+        if isinstance(action_space, spaces.Discrete):
+            self.discrete = True
+            self.belief = FrequencyBelief(self.n_categories, int(action_space.n), alpha0, decay)
+        elif isinstance(action_space, spaces.Box):
+            self.discrete = False
+            low, high = action_space.low.reshape(-1), action_space.high.reshape(-1)
+            bounded = np.isfinite(low) & np.isfinite(high)
+            if bounded.any() and not bounded.all():
+                raise TypeError(
+                    "Box action spaces must be bounded in every dimension or in none, "
+                    f"got low={low}, high={high}"
+                )
+            self._squash = bool(bounded.all())
+            self._scale = ((high - low) / 2.0).astype(np.float64) if self._squash else None
+            self._bias = ((high + low) / 2.0).astype(np.float64) if self._squash else None
+            self.belief = GaussianBelief(
+                self.n_categories, int(low.size), 0.0, prior_var, var_floor, decay
+            )
+        else:
+            raise TypeError(
+                f"unsupported action space {type(action_space).__name__}: BeliefStore supports "
+                "Discrete (frequency beliefs) and Box (Gaussian beliefs) actions"
+            )
+        self.ccf = ConceptualCategories(
+            self.n_categories,
+            make_featurizer(observation_space, featurizer, seed=self.seed),
+            warmup=warmup,
+            refit_every=refit_every,
+            seed=self.seed,
+        )
+        self._pending_actions: list[np.ndarray] = []
+        self.frozen = False
+        self._torch_cache: dict[str, Any] = {}
+
+    # ------------------------------------------------------------------ properties
+    @property
+    def n_actions(self) -> int:
+        """Number of discrete actions, or the action dimension for Box actions."""
+        if isinstance(self.belief, FrequencyBelief):
+            return self.belief.n_actions
+        return self.belief.action_dim
+
+    @property
+    def n_observed(self) -> int:
+        """(observation, action) pairs observed so far."""
+        return self.ccf.n_seen
+
+    @property
+    def fitted(self) -> bool:
+        return self.ccf.fitted
+
+    @property
+    def categories_used(self) -> int:
+        """Categories that have been credited at least one pair."""
+        return int((self.ccf.counts > 0).sum())
+
+    def freeze(self) -> None:
+        """Stop learning: ``observe`` becomes a no-op; lookups keep working."""
+        self.frozen = True
+
+    def unfreeze(self) -> None:
+        self.frozen = False
+
+    # ------------------------------------------------------------------ core API
+    def categorize(self, obs: Any) -> np.ndarray:
+        """(B, *obs_shape) observations -> (B,) int64 categories. Changes nothing."""
+        self.check_observations(obs)
+        return self.ccf.categorize(obs)
+
+    def observe(self, obs: Any, actions: Any) -> None:
+        """Credit a batch of executed (observation, action) pairs to their categories."""
+        if self.frozen:
+            return
+        n = self.check_observations(obs)
+        internal = self.check_actions(actions, n)
+        credited = self.ccf.update(obs)
+        self._pending_actions.append(internal)
+        if len(credited):
+            pending = np.concatenate(self._pending_actions, axis=0)
+            self._pending_actions = []
+            self.belief.update(credited, pending)
+            self._torch_cache.clear()
+
+    def prior(self, categories: Any) -> Any:
+        """Belief for each category: (B, A) probabilities, or ``(mean, var)`` each (B, D)."""
+        return self.belief.prior(self._check_categories(categories))
+
+    def prior_torch(self, categories: Any, device: str | torch.device = "cpu") -> Any:
+        """:meth:`prior` as tensors on ``device``; ``categories`` may be a tensor already there.
+
+        The (K, ·) table is moved to the device once per belief update, so lookups are a gather
+        on the device with no host round-trip.
+        """
+        device = torch.device(device)
+        key = str(device)
+        table = self._torch_cache.get(key)
+        if table is None:
+            host = self.belief.table()
+            if isinstance(host, tuple):
+                table = tuple(torch.as_tensor(t, device=device) for t in host)
+            else:
+                table = torch.as_tensor(host, device=device)
+            self._torch_cache[key] = table
+        if isinstance(categories, torch.Tensor):
+            if categories.dtype not in (torch.int64, torch.int32):
+                raise ValueError(f"categories must be an integer tensor, got {categories.dtype}")
+            idx = categories.to(device=device, dtype=torch.int64)
+        else:
+            idx = torch.as_tensor(self._check_categories(categories), device=device)
+        if isinstance(table, tuple):
+            return table[0][idx], table[1][idx]
+        return table[idx]
+
+    def prior_entropy(self, categories: Any) -> np.ndarray:
+        """(B,) entropy of each prior (nats; differential entropy for Gaussians)."""
+        prior = self.prior(categories)
+        if self.discrete:
+            p = prior.astype(np.float64)
+            return -(p * np.log(np.maximum(p, 1e-12))).sum(axis=1)
+        return 0.5 * np.log(2 * np.pi * np.e * prior[1].astype(np.float64)).sum(axis=1)
+
+    # ------------------------------------------------------------------ actions
+    def to_presquash(self, actions: np.ndarray) -> np.ndarray:
+        """Env-space Box actions (B, *shape) -> pre-squash (B, D) float64."""
+        a = np.asarray(actions, dtype=np.float64).reshape(len(actions), -1)
+        if not self._squash:
+            return a
+        unit = np.clip((a - self._bias) / self._scale, -1.0 + _SQUASH_EPS, 1.0 - _SQUASH_EPS)
+        return np.arctanh(unit)
+
+    def from_presquash(self, u: np.ndarray) -> np.ndarray:
+        """Pre-squash (B, D) -> env-space actions (B, *shape) in the action space's dtype."""
+        assert isinstance(self.action_space, spaces.Box)
+        u = np.asarray(u, dtype=np.float64)
+        a = np.tanh(u) * self._scale + self._bias if self._squash else u
+        return a.reshape(len(u), *self.action_space.shape).astype(self.action_space.dtype)
+
+    def sample(self, categories: Any, rng: np.random.Generator) -> np.ndarray:
+        """Draw one env-space action per category from its prior, with the caller's generator."""
+        prior = self.prior(categories)
+        if self.discrete:
+            cdf = np.cumsum(prior.astype(np.float64), axis=1)
+            u = rng.random(len(cdf))[:, None] * cdf[:, -1:]
+            idx = np.minimum((u >= cdf).sum(axis=1), cdf.shape[1] - 1)
+            return idx.astype(np.int64) + int(self.action_space.start)
+        mean, var = prior
+        z = rng.standard_normal(mean.shape)
+        return self.from_presquash(mean + np.sqrt(var) * z)
+
+    # ------------------------------------------------------------------ validation
+    def check_observations(self, obs: Any) -> int:
+        """Raise ``ValueError`` unless ``obs`` is a finite batch for the space; return B."""
+        if self._featurizer_kind == "custom":
+            return _batch_length(obs, "observations")
+        space = self.observation_space
+        x = np.asarray(obs)
+        shape = tuple(space.shape or ())
+        if x.ndim != len(shape) + 1 or x.shape[1:] != shape:
+            raise ValueError(
+                f"observations must have shape (B, {', '.join(map(str, shape))}) for {space}, "
+                f"got {x.shape}; pass obs[None] for a single observation"
+            )
+        if x.dtype.kind == "f" and not np.isfinite(x).all():
+            raise ValueError("observations contain NaN or inf")
+        if x.dtype.kind not in "biuf":
+            raise ValueError(f"observations must be numeric, got dtype {x.dtype}")
+        if isinstance(space, spaces.Discrete | spaces.MultiDiscrete | spaces.MultiBinary):
+            if x.dtype.kind == "f" and (x != np.round(x)).any():
+                raise ValueError("discrete observations must be integers")
+            low = np.asarray(getattr(space, "start", 0))
+            high = (
+                low + (space.n if isinstance(space, spaces.Discrete) else space.nvec)
+                if not isinstance(space, spaces.MultiBinary)
+                else 2
+            )
+            if x.size and ((x < low).any() or (x >= high).any()):
+                raise ValueError(f"observations out of range for {space}")
+        return len(x)
+
+    def check_actions(self, actions: Any, n: int) -> np.ndarray:
+        """Raise ``ValueError`` unless ``actions`` is a valid batch of ``n``; return them internal.
+
+        Internal means 0-based int64 indices for Discrete, pre-squash (n, D) float64 for Box.
+        """
+        a = np.asarray(actions)
+        space = self.action_space
+        if isinstance(space, spaces.Discrete):
+            if a.shape != (n,):
+                raise ValueError(f"discrete actions must have shape ({n},), got {a.shape}")
+            if a.dtype.kind == "f":
+                if not np.isfinite(a).all():
+                    raise ValueError("actions contain NaN or inf")
+                if (a != np.round(a)).any():
+                    raise ValueError("discrete actions must be integers")
+            elif a.dtype.kind not in "iu":
+                raise ValueError(f"discrete actions must be integers, got dtype {a.dtype}")
+            idx = a.astype(np.int64) - int(space.start)
+            if n and (idx.min() < 0 or idx.max() >= space.n):
+                bad = a[(idx < 0) | (idx >= space.n)][0]
+                raise ValueError(f"action {bad} is out of range for {space}")
+            return idx
+        assert isinstance(space, spaces.Box)
+        if a.shape != (n, *space.shape):
+            raise ValueError(f"actions must have shape ({n}, {space.shape}), got {a.shape}")
+        if a.dtype.kind not in "iuf":
+            raise ValueError(f"actions must be numeric, got dtype {a.dtype}")
+        if not np.isfinite(a).all():
+            raise ValueError("actions contain NaN or inf")
+        if self._squash:
+            flat = a.reshape(n, -1)
+            tol = 1e-5 * np.maximum(self._scale, 1.0)
+            if (
+                (flat < self._bias - self._scale - tol) | (flat > self._bias + self._scale + tol)
+            ).any():
+                raise ValueError(f"actions are outside the bounds of {space}")
+        return self.to_presquash(a)
+
+    def _check_categories(self, categories: Any) -> np.ndarray:
+        k = np.asarray(categories)
+        if k.ndim != 1 or k.dtype.kind not in "iu":
+            raise ValueError(f"categories must be a 1-D integer array, got {k.dtype} {k.shape}")
+        if k.size and (k.min() < 0 or k.max() >= self.n_categories):
+            raise ValueError(f"categories must be in [0, {self.n_categories})")
+        return k
+
+    # ------------------------------------------------------------------ reporting
+    def summary(self) -> list[dict[str, Any]]:
+        """One dict per category: count, semantic radius, spread and the belief's preference."""
+        counts = self.ccf.counts.copy()
+        if not self.fitted:
+            counts[0] += self.ccf.n_pending  # before the first fit everything is category 0
+        radius_mean = self.ccf.radius_sum / np.maximum(self.ccf.counts, 1)
+        spread = self.ccf.feature_spread()
+        table = self.belief.table()
+        rows = []
+        for k in range(self.n_categories):
+            row: dict[str, Any] = {
+                "category": k,
+                "count": int(counts[k]),
+                "radius_max": float(self.ccf.radius_max[k]),
+                "radius_mean": float(radius_mean[k]),
+                "feature_spread": float(spread[k]),
+            }
+            if isinstance(table, tuple):
+                mean, var = table[0][k], table[1][k]
+                row["mean"] = mean.astype(float).tolist()
+                row["var"] = var.astype(float).tolist()
+                row["mean_action"] = self.from_presquash(mean[None])[0].reshape(-1).tolist()
+            else:
+                row["preferred_action"] = int(table[k].argmax()) + int(self.action_space.start)
+                row["probs"] = table[k].astype(float).tolist()
+            rows.append(row)
+        return rows
+
+    # ------------------------------------------------------------------ persistence
+    def state_dict(self) -> dict[str, np.ndarray]:
+        state = {f"ccf.{k}": v for k, v in self.ccf.state_dict().items()}
+        state.update({f"belief.{k}": v for k, v in self.belief.state_dict().items()})
+        if self._pending_actions:
+            state["pending_actions"] = np.concatenate(self._pending_actions, axis=0)
+        for name, space in (("observation", self.observation_space), ("action", self.action_space)):
+            state.update({f"space.{name}.{k}": v for k, v in _space_arrays(space).items()})
+        return state
+
+    def save(self, path: str | os.PathLike[str]) -> None:
+        """Write everything to one ``.npz`` (arrays + a JSON header); no pickle."""
+        meta = {
+            "format": FORMAT,
+            "version": FORMAT_VERSION,
+            "config": self._config,
+            "featurizer": self._featurizer_kind,
+            "frozen": self.frozen,
+            "observation_space": _space_meta(self.observation_space),
+            "action_space": _space_meta(self.action_space),
+        }
+        with open(path, "wb") as fh:
+            np.savez_compressed(fh, __meta__=np.array(json.dumps(meta)), **self.state_dict())
+
+    @classmethod
+    def load(
+        cls,
+        path: str | os.PathLike[str],
+        observation_space: spaces.Space[Any] | None = None,
+        action_space: spaces.Space[Any] | None = None,
+        featurizer: FeaturizerFn | None = None,
+    ) -> BeliefStore:
+        """Load a store written by :meth:`save`.
+
+        Pass the spaces to check that the file belongs to this env; a mismatch, a corrupt file or
+        a file of another format raises ``ValueError``. A store saved with a custom featuriser
+        needs the same callable again.
+        """
+        try:
+            with np.load(path, allow_pickle=False) as data:
+                arrays = {k: data[k] for k in data.files}
+            meta = json.loads(str(arrays.pop("__meta__")))
+            if meta.get("format") != FORMAT or meta.get("version") != FORMAT_VERSION:
+                raise ValueError(f"not a {FORMAT} v{FORMAT_VERSION} file")
+            obs_space = _space_from(meta["observation_space"], arrays, "observation")
+            act_space = _space_from(meta["action_space"], arrays, "action")
+            config = dict(meta["config"])
+        except (OSError, zipfile.BadZipFile, KeyError, TypeError, json.JSONDecodeError) as exc:
+            raise ValueError(
+                f"corrupt or unreadable belief file {os.fspath(path)!r}: {exc}"
+            ) from exc
+        except ValueError as exc:
+            raise ValueError(
+                f"corrupt or unreadable belief file {os.fspath(path)!r}: {exc}"
+            ) from exc
+        for given, stored, what in (
+            (observation_space, obs_space, "observation"),
+            (action_space, act_space, "action"),
+        ):
+            if stored is None and given is None:
+                kind = meta[f"{what}_space"]["type"]
+                raise ValueError(f"the file's {what} space ({kind}) must be passed to load()")
+            if stored is None and type(given).__name__ != meta[f"{what}_space"]["type"]:
+                raise ValueError(f"belief file was saved for a {what} space of another type")
+            if stored is not None and given is not None and given != stored:
+                raise ValueError(f"belief file was saved for {what} space {stored}, not {given}")
+        if meta["featurizer"] == "custom" and featurizer is None:
+            raise ValueError("this belief file used a custom featurizer: pass featurizer=...")
+        kind = featurizer if meta["featurizer"] == "custom" else meta["featurizer"]
+        store = cls(
+            observation_space or obs_space,
+            action_space or act_space,
+            featurizer=kind,
+            n_categories=config.pop("n_categories"),
+            **{k: config[k] for k in ("warmup", "refit_every", "alpha0", "decay", "seed")},
+            prior_var=config["prior_var"],
+            var_floor=config["var_floor"],
+        )
+        try:
+            store.ccf.load_state_dict(_unprefix(arrays, "ccf."))
+            store.belief.load_state_dict(_unprefix(arrays, "belief."))
+            if "pending_actions" in arrays:
+                store._pending_actions = [arrays["pending_actions"]]
+        except (KeyError, ValueError, TypeError) as exc:
+            raise ValueError(f"corrupt belief file {os.fspath(path)!r}: {exc}") from exc
+        if sum(len(a) for a in store._pending_actions) != store.ccf.n_pending:
+            raise ValueError(f"corrupt belief file {os.fspath(path)!r}: pending buffers disagree")
+        store.frozen = bool(meta["frozen"])
+        return store
+
+
+def _batch_length(obs: Any, what: str) -> int:
+    if isinstance(obs, dict):
+        return _batch_length(next(iter(obs.values())), what)
+    try:
+        return len(obs)
+    except TypeError as exc:
+        raise ValueError(f"{what} must be a batch (a sequence with a leading axis)") from exc
+
+
+def _unprefix(arrays: dict[str, np.ndarray], prefix: str) -> dict[str, np.ndarray]:
+    return {k[len(prefix) :]: v for k, v in arrays.items() if k.startswith(prefix)}
+
+
+def _space_meta(space: spaces.Space[Any]) -> dict[str, Any]:
+    if isinstance(space, spaces.Box):
+        return {"type": "Box", "shape": list(space.shape), "dtype": str(space.dtype)}
+    if isinstance(space, spaces.Discrete):
+        return {"type": "Discrete", "n": int(space.n), "start": int(space.start)}
+    if isinstance(space, spaces.MultiDiscrete):
+        return {"type": "MultiDiscrete", "shape": list(space.shape), "dtype": str(space.dtype)}
+    if isinstance(space, spaces.MultiBinary):
+        return {"type": "MultiBinary", "n": np.asarray(space.n).tolist()}
+    return {"type": type(space).__name__}
+
+
+def _space_arrays(space: spaces.Space[Any]) -> dict[str, np.ndarray]:
+    if isinstance(space, spaces.Box):
+        return {"low": space.low, "high": space.high}
+    if isinstance(space, spaces.MultiDiscrete):
+        return {"nvec": space.nvec, "start": space.start}
+    return {}
+
+
+def _space_from(meta: dict[str, Any], arrays: dict[str, np.ndarray], name: str) -> Any:
+    kind = meta["type"]
+    prefix = f"space.{name}."
+    if kind == "Box":
+        low, high = arrays[prefix + "low"], arrays[prefix + "high"]
+        return spaces.Box(low=low, high=high, shape=tuple(meta["shape"]), dtype=meta["dtype"])
+    if kind == "Discrete":
+        return spaces.Discrete(int(meta["n"]), start=int(meta["start"]))
+    if kind == "MultiDiscrete":
+        return spaces.MultiDiscrete(
+            arrays[prefix + "nvec"], dtype=meta["dtype"], start=arrays[prefix + "start"]
+        )
+    if kind == "MultiBinary":
+        return spaces.MultiBinary(meta["n"])
+    return None  # not rebuildable from the file: the caller must pass it

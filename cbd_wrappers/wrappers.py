@@ -1,0 +1,243 @@
+"""Gymnasium wrappers that feed a :class:`BeliefStore` and expose its priors in ``info["cbd"]``."""
+
+from __future__ import annotations
+
+from typing import Any, SupportsFloat
+
+import gymnasium as gym
+import numpy as np
+from gymnasium.vector import AutoresetMode, VectorEnv, VectorWrapper
+
+from cbd_wrappers.schedules import Schedule, as_schedule
+from cbd_wrappers.store import BeliefStore
+
+_SEED_SALT = 0xCBD
+
+
+def _make_rng(seed: int | None) -> np.random.Generator:
+    # Salted so the wrapper's draws are independent of the env's own generator for the same seed.
+    return np.random.default_rng(
+        None if seed is None else np.random.SeedSequence([seed, _SEED_SALT])
+    )
+
+
+class CBDBeliefWrapper(gym.Wrapper):
+    """Categorise each observation, learn beliefs from executed actions, report priors.
+
+    * ``reset`` and ``step`` add ``info["cbd"] = {"category", "prior", "beta", "action",
+      "blended"}``; ``prior`` is the (A,) probabilities or a ``(mean, var)`` pair in pre-squash
+      space.
+    * ``step(a)`` credits (previous observation, executed action) to the store, unless the store
+      is frozen. β follows ``beta`` (a number or a :class:`Schedule`) over the wrapper's learning
+      steps.
+    * ``blend_actions=True`` does policy shaping: with probability β the agent's action is
+      replaced by a draw from the current category's prior. For discrete actions this samples
+      exactly from ``b = (1-β)π + βP_k``. ``info["cbd"]["action"]`` is what was executed: train
+      on that.
+
+    The store is the public attribute ``store``. It is built from the env's spaces (with
+    ``store_kwargs``) when none is passed, and may be shared by several wrappers and a learner.
+
+    Example:
+        >>> import gymnasium as gym
+        >>> env = CBDBeliefWrapper(gym.make("CartPole-v1"), n_categories=4, warmup=32)
+        >>> obs, info = env.reset(seed=0)
+        >>> sorted(info["cbd"])
+        ['action', 'beta', 'blended', 'category', 'prior']
+        >>> for _ in range(40):
+        ...     obs, r, term, trunc, info = env.step(env.action_space.sample())
+        ...     if term or trunc:
+        ...         obs, info = env.reset()
+        >>> env.store.n_observed
+        40
+    """
+
+    def __init__(
+        self,
+        env: gym.Env,
+        store: BeliefStore | None = None,
+        beta: float | Schedule = 0.0,
+        blend_actions: bool = False,
+        seed: int | None = None,
+        **store_kwargs: Any,
+    ) -> None:
+        super().__init__(env)
+        if store is not None and store_kwargs:
+            raise TypeError(f"pass either a store or store options, not both: {list(store_kwargs)}")
+        self.store = store or BeliefStore(env.observation_space, env.action_space, **store_kwargs)
+        self.beta_schedule = as_schedule(beta)
+        self.blend_actions = bool(blend_actions)
+        self.num_steps = 0
+        self._rng = _make_rng(seed)
+        self._obs: Any = None
+        self._category = 0
+
+    @property
+    def beta(self) -> float:
+        return self.beta_schedule(self.num_steps)
+
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[Any, dict[str, Any]]:
+        obs, info = self.env.reset(seed=seed, options=options)
+        if seed is not None:
+            self._rng = _make_rng(seed)
+        self._remember(obs)
+        info = dict(info)
+        info["cbd"] = self._cbd_info(None, False)
+        return obs, info
+
+    def step(self, action: Any) -> tuple[Any, SupportsFloat, bool, bool, dict[str, Any]]:
+        if self._obs is None:
+            raise gym.error.ResetNeeded("call reset() before step()")
+        beta, blended, executed = self.beta, False, action
+        if self.blend_actions and beta > 0.0 and self._rng.random() < beta:
+            executed = self.store.sample(np.array([self._category]), self._rng)[0]
+            blended = True
+        # Validate before the env moves, so a bad action leaves env and store as they were.
+        self.store.check_actions(np.asarray(executed)[None], 1)
+        obs, reward, terminated, truncated, info = self.env.step(executed)
+        if not self.store.frozen:
+            self.store.observe(np.asarray(self._obs)[None], np.asarray(executed)[None])
+            self.num_steps += 1
+        self._remember(obs)
+        info = dict(info)
+        info["cbd"] = self._cbd_info(executed, blended)
+        return obs, reward, terminated, truncated, info
+
+    def _remember(self, obs: Any) -> None:
+        self._obs = obs
+        self._category = int(self.store.categorize(np.asarray(obs)[None])[0])
+
+    def _cbd_info(self, action: Any, blended: bool) -> dict[str, Any]:
+        prior = self.store.prior(np.array([self._category]))
+        prior = tuple(p[0] for p in prior) if isinstance(prior, tuple) else prior[0]
+        return {
+            "category": self._category,
+            "prior": prior,
+            "beta": self.beta,
+            "action": action,
+            "blended": blended,
+        }
+
+
+class CBDBeliefVectorWrapper(VectorWrapper):
+    """:class:`CBDBeliefWrapper` for a ``gymnasium.vector.VectorEnv``, in one batched call a step.
+
+    * Autoreset: under ``NEXT_STEP`` the action sent on an env's reset step is ignored by the env
+      and is not credited; under ``SAME_STEP`` and ``DISABLED`` every action is executed and
+      credited.
+    * ``info["cbd"]`` follows Gymnasium's vector layout: arrays with one row per env, each with a
+      ``_key`` mask, and ``info["_cbd"]``. ``action`` holds the executed actions and
+      ``credited`` says which were fed to the store.
+    * β advances by the number of credited env steps, like CleanRL's ``global_step``.
+    * The store lives in this (main) process, so ``AsyncVectorEnv`` works as well as
+      ``SyncVectorEnv``.
+
+    Example:
+        >>> import gymnasium as gym
+        >>> envs = CBDBeliefVectorWrapper(gym.make_vec("CartPole-v1", num_envs=4),
+        ...                               n_categories=4, warmup=16)
+        >>> obs, info = envs.reset(seed=0)
+        >>> obs, r, term, trunc, info = envs.step(envs.action_space.sample())
+        >>> info["cbd"]["category"].shape, envs.store.n_observed
+        ((4,), 4)
+    """
+
+    def __init__(
+        self,
+        env: VectorEnv,
+        store: BeliefStore | None = None,
+        beta: float | Schedule = 0.0,
+        blend_actions: bool = False,
+        seed: int | None = None,
+        **store_kwargs: Any,
+    ) -> None:
+        super().__init__(env)
+        if store is not None and store_kwargs:
+            raise TypeError(f"pass either a store or store options, not both: {list(store_kwargs)}")
+        self.store = store or BeliefStore(
+            env.single_observation_space, env.single_action_space, **store_kwargs
+        )
+        self.beta_schedule = as_schedule(beta)
+        self.blend_actions = bool(blend_actions)
+        self.autoreset_mode = AutoresetMode(
+            env.metadata.get("autoreset_mode", AutoresetMode.NEXT_STEP)
+        )
+        self.num_steps = 0
+        self._rng = _make_rng(seed)
+        self._obs: np.ndarray | None = None
+        self._categories = np.zeros(self.num_envs, dtype=np.int64)
+        self._resetting = np.zeros(self.num_envs, dtype=bool)
+        self._all = np.ones(self.num_envs, dtype=bool)
+
+    @property
+    def beta(self) -> float:
+        return self.beta_schedule(self.num_steps)
+
+    def reset(
+        self, *, seed: int | list[int] | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[Any, dict[str, Any]]:
+        obs, info = self.env.reset(seed=seed, options=options)
+        if seed is not None:
+            self._rng = _make_rng(seed if isinstance(seed, int) else int(seed[0]))
+        mask = None if options is None else options.get("reset_mask")
+        if mask is None or self._obs is None:
+            self._obs = np.array(obs, copy=True)
+            self._resetting[:] = False
+        else:
+            mask = np.asarray(mask, dtype=bool)
+            self._obs[mask] = obs[mask]
+            self._resetting[mask] = False
+        self._categories = self.store.categorize(self._obs)
+        info = dict(info)
+        executed = np.zeros(
+            (self.num_envs, *self.single_action_space.shape), self.single_action_space.dtype
+        )
+        self._add_cbd_info(
+            info, executed, np.zeros(self.num_envs, bool), np.zeros(self.num_envs, bool)
+        )
+        return obs, info
+
+    def step(self, actions: Any) -> tuple[Any, Any, Any, Any, dict[str, Any]]:
+        if self._obs is None:
+            raise gym.error.ResetNeeded("call reset() before step()")
+        executed = np.array(actions, copy=True)
+        blended = np.zeros(self.num_envs, dtype=bool)
+        beta = self.beta
+        if self.blend_actions and beta > 0.0:
+            blended = (self._rng.random(self.num_envs) < beta) & ~self._resetting
+            if blended.any():
+                executed[blended] = self.store.sample(self._categories[blended], self._rng)
+        credited = ~self._resetting if self.autoreset_mode == AutoresetMode.NEXT_STEP else self._all
+        self.store.check_actions(executed, self.num_envs)
+        obs, reward, terminated, truncated, info = self.env.step(executed)
+        if not self.store.frozen and credited.any():
+            if credited.all():
+                self.store.observe(self._obs, executed)
+            else:
+                self.store.observe(self._obs[credited], executed[credited])
+            self.num_steps += int(credited.sum())
+        if self.autoreset_mode == AutoresetMode.NEXT_STEP:
+            self._resetting = np.logical_or(terminated, truncated)
+        self._obs = np.array(obs, copy=True)
+        self._categories = self.store.categorize(self._obs)
+        info = dict(info)
+        self._add_cbd_info(info, executed, blended, credited)
+        return obs, reward, terminated, truncated, info
+
+    def _add_cbd_info(
+        self, info: dict[str, Any], executed: np.ndarray, blended: np.ndarray, credited: np.ndarray
+    ) -> None:
+        cbd = {
+            "category": self._categories,
+            "prior": self.store.prior(self._categories),
+            "beta": np.full(self.num_envs, self.beta),
+            "action": executed,
+            "blended": blended,
+            "credited": np.array(credited, copy=True),
+        }
+        for key in list(cbd):
+            cbd[f"_{key}"] = self._all
+        info["cbd"] = cbd
+        info["_cbd"] = self._all
