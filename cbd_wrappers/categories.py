@@ -9,6 +9,8 @@ import numpy as np
 from sklearn.cluster import MiniBatchKMeans
 from sklearn.exceptions import ConvergenceWarning
 
+from cbd_wrappers.features import batch_length
+
 
 class OnlineKMeans:
     """K centroids in feature space whose identities stay put across refits.
@@ -212,7 +214,7 @@ class ConceptualCategories:
     def categorize(self, obs: Any) -> np.ndarray:
         """(B, ...) observations -> (B,) int64 categories. Changes nothing."""
         if not self.fitted:
-            return np.zeros(_batch_len(obs), dtype=np.int64)
+            return np.zeros(batch_length(obs), dtype=np.int64)
         return self.kmeans.assign(self.featurize(obs))
 
     def update(self, obs: Any) -> np.ndarray:
@@ -221,7 +223,7 @@ class ConceptualCategories:
         That is an empty array during warm-up, all the held observations plus this batch (in
         order) at the first fit, and this batch's categories afterwards.
         """
-        n = _batch_len(obs)
+        n = batch_length(obs)
         if not self.fitted:
             stateless = getattr(self.featurizer, "stateless", True)
             # Featurise before touching any state, so a featuriser error changes nothing.
@@ -347,11 +349,3 @@ class ConceptualCategories:
 
 def _prefixed(state: dict[str, np.ndarray], prefix: str) -> dict[str, np.ndarray]:
     return {key[len(prefix) :]: value for key, value in state.items() if key.startswith(prefix)}
-
-
-def _batch_len(obs: Any) -> int:
-    if isinstance(obs, dict):
-        return _batch_len(next(iter(obs.values())))
-    if isinstance(obs, tuple):
-        return _batch_len(obs[0])
-    return len(obs)

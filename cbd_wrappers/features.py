@@ -20,6 +20,18 @@ FeaturizerFn = Callable[[np.ndarray], np.ndarray]
 SUPPORTED_OBSERVATION_SPACES = "Box (vectors or images), Discrete, MultiDiscrete, MultiBinary"
 
 
+def batch_length(obs: Any) -> int:
+    """The leading (batch) length of an array, or of the first leaf of a dict/tuple batch."""
+    if isinstance(obs, dict):
+        return batch_length(next(iter(obs.values())))
+    if isinstance(obs, tuple):
+        return batch_length(obs[0])
+    try:
+        return len(obs)
+    except TypeError as exc:
+        raise ValueError("observations must be a batch with a leading axis") from exc
+
+
 @runtime_checkable
 class StatefulFeaturizer(Protocol):
     """The interface of the built-in featurisers (a custom one need only be callable)."""
@@ -224,10 +236,11 @@ class CallableFeaturizer:
         self.stateless = True
 
     def __call__(self, obs: np.ndarray) -> np.ndarray:
+        n = batch_length(obs)
         x = np.asarray(self.fn(obs), dtype=np.float32)
-        if x.ndim != 2 or len(x) != len(obs):
+        if x.ndim != 2 or len(x) != n:
             raise ValueError(
-                f"custom featurizer must return a (B, d) array for B={len(obs)} observations, "
+                f"custom featurizer must return a (B, d) array for B={n} observations, "
                 f"got shape {x.shape}"
             )
         if self.dim not in (-1, x.shape[1]):

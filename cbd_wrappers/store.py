@@ -18,7 +18,7 @@ from gymnasium import spaces
 
 from cbd_wrappers.beliefs import FrequencyBelief, GaussianBelief
 from cbd_wrappers.categories import ConceptualCategories
-from cbd_wrappers.features import FeaturizerFn, make_featurizer
+from cbd_wrappers.features import FeaturizerFn, batch_length, make_featurizer
 
 FORMAT = "cbd-rl/belief-store"
 FORMAT_VERSION = 1
@@ -235,7 +235,7 @@ class BeliefStore:
     def check_observations(self, obs: Any) -> int:
         """Raise ``ValueError`` unless ``obs`` is a finite batch for the space; return B."""
         if self._featurizer_kind == "custom":
-            return _batch_length(obs, "observations")
+            return batch_length(obs)
         space = self.observation_space
         x = np.asarray(obs)
         shape = tuple(space.shape or ())
@@ -425,15 +425,6 @@ class BeliefStore:
             raise ValueError(f"corrupt belief file {os.fspath(path)!r}: pending buffers disagree")
         store.frozen = bool(meta["frozen"])
         return store
-
-
-def _batch_length(obs: Any, what: str) -> int:
-    if isinstance(obs, dict):
-        return _batch_length(next(iter(obs.values())), what)
-    try:
-        return len(obs)
-    except TypeError as exc:
-        raise ValueError(f"{what} must be a batch (a sequence with a leading axis)") from exc
 
 
 def _unprefix(arrays: dict[str, np.ndarray], prefix: str) -> dict[str, np.ndarray]:

@@ -1,0 +1,21 @@
+"""Shared fixtures. Tests run single-threaded so timings of other processes do not matter."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+torch.set_num_threads(1)
+
+
+def state_equal(a: dict[str, np.ndarray], b: dict[str, np.ndarray]) -> bool:
+    """Exact equality of two store state dicts (same keys, same arrays)."""
+    if a.keys() != b.keys():
+        return False
+    return all(np.array_equal(np.asarray(a[k]), np.asarray(b[k])) for k in a)
+
+
+@pytest.fixture
+def rng() -> np.random.Generator:
+    return np.random.default_rng(12345)
