@@ -75,13 +75,16 @@ class FrequencyBelief:
         self._table: np.ndarray | None = None
 
     def update(self, categories: np.ndarray, actions: np.ndarray) -> None:
-        w = _decay_weights(len(categories), self.decay)
         if self.decay != 1.0:
             self.counts *= self.decay ** len(categories)
-        flat = categories * self.n_actions + actions
-        self.counts += np.bincount(flat, weights=w, minlength=self.counts.size).reshape(
-            self.counts.shape
-        )
+        if len(categories) == 1:
+            self.counts[categories[0], actions[0]] += 1.0
+        else:
+            flat = categories * self.n_actions + actions
+            w = _decay_weights(len(categories), self.decay)
+            self.counts += np.bincount(flat, weights=w, minlength=self.counts.size).reshape(
+                self.counts.shape
+            )
         self._table = None
 
     def table(self) -> np.ndarray:
@@ -154,19 +157,23 @@ class GaussianBelief:
         self._table: tuple[np.ndarray, np.ndarray] | None = None
 
     def update(self, categories: np.ndarray, actions: np.ndarray) -> None:
-        w = _decay_weights(len(categories), self.decay)
         if self.decay != 1.0:
             factor = self.decay ** len(categories)
             self.n *= factor
             self.sum *= factor
             self.sum_sq *= factor
-        a = actions.astype(np.float64)
-        k = self.n_categories
-        onehot = np.zeros((len(categories), k), dtype=np.float64)
-        onehot[np.arange(len(categories)), categories] = w
-        self.n += onehot.sum(axis=0)
-        self.sum += onehot.T @ a
-        self.sum_sq += onehot.T @ (a * a)
+        a = np.asarray(actions, dtype=np.float64)
+        if len(categories) == 1:
+            k = categories[0]
+            self.n[k] += 1.0
+            self.sum[k] += a[0]
+            self.sum_sq[k] += a[0] * a[0]
+        else:
+            w = _decay_weights(len(categories), self.decay)
+            wa = a * w[:, None]
+            np.add.at(self.n, categories, w)
+            np.add.at(self.sum, categories, wa)
+            np.add.at(self.sum_sq, categories, wa * a)
         self._table = None
 
     def within_variance(self) -> np.ndarray:

@@ -2,14 +2,14 @@
 
 from __future__ import annotations
 
-import warnings
 from typing import Any
 
 import numpy as np
 from sklearn.cluster import MiniBatchKMeans
-from sklearn.exceptions import ConvergenceWarning
 
 from cbd_wrappers.features import batch_length
+
+_REFIT_SAMPLE = 2_048
 
 
 class OnlineKMeans:
@@ -48,28 +48,30 @@ class OnlineKMeans:
     def fitted(self) -> bool:
         return self.centroids is not None
 
-    def distances(self, features: np.ndarray) -> np.ndarray:
-        """(B, d) -> (B, K) squared Euclidean distances to the centroids."""
-        if self.centroids is None:
-            raise RuntimeError("categories are not fitted yet")
-        c = self.centroids
-        d2 = (features * features).sum(axis=1, keepdims=True) - 2.0 * features @ c.T
-        d2 += self._c_sq
-        return np.maximum(d2, 0.0, out=d2)
-
     def assign(self, features: np.ndarray) -> np.ndarray:
-        """(B, d) -> (B,) int64 categories (all 0 before the first fit)."""
+        """(B, d) -> (B,) int64 nearest centroids (all 0 before the first fit).
+
+        ``argmin_k |x - c_k|²`` is ``argmin_k (|c_k|² - 2 x·c_k)``: one (B, d)·(d, K) product and
+        a row-wise argmin; the ``|x|²`` term is the same for every k and is skipped.
+        """
         if self.centroids is None:
             return np.zeros(len(features), dtype=np.int64)
-        return self.distances(features).argmin(axis=1)
+        scores = features @ self._neg2_ct
+        scores += self._c_sq
+        return scores.argmin(axis=1)
 
-    def assign_with_distance(self, features: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Categories and the Euclidean distance of each point to its centroid."""
+    def fused(self, a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Scores for inputs ``z`` whose features are ``z @ a + b``: ``(W, c)`` with
+        ``argmin(z @ W + c) == assign(z @ a + b)``, one product instead of two."""
+        assert self.centroids is not None
+        w = np.ascontiguousarray(a @ self._neg2_ct, dtype=np.float32)
+        return w, (b @ self._neg2_ct + self._c_sq).astype(np.float32)
+
+    def distance_to(self, features: np.ndarray, categories: np.ndarray) -> np.ndarray:
+        """(B,) Euclidean distance of each point to the centroid of its category."""
         if self.centroids is None:
-            return np.zeros(len(features), np.int64), np.zeros(len(features), np.float32)
-        d2 = self.distances(features)
-        k = d2.argmin(axis=1)
-        return k, np.sqrt(np.take_along_axis(d2, k[:, None], axis=1)[:, 0])
+            return np.zeros(len(features), dtype=np.float32)
+        return np.linalg.norm(features - self.centroids[categories], axis=1)
 
     def fit(self, features: np.ndarray) -> None:
         """First fit on the warm-up features."""
@@ -95,34 +97,38 @@ class OnlineKMeans:
         self.n_fits = 1
 
     def refit(self, features: np.ndarray) -> None:
-        """One identity-preserving k-means step on recent features, from the current centroids."""
+        """One identity-preserving, weighted k-means (Lloyd) step on recent features.
+
+        Each centroid moves to the weighted mean of itself (weight: its count, capped at
+        ``memory``) and the recent points in its cell: ``c_k <- (w_k c_k + Σ x_i) / (w_k + n_k)``.
+        This is the mini-batch k-means update (scikit-learn's ``partial_fit`` with those sample
+        weights computes the same), written in numpy because scikit-learn's per-call overhead
+        (input validation, thread-pool set-up) costs tens of milliseconds here, against well
+        under one for the step itself.
+        """
         if self.centroids is None:
             self.fit(features)
             return
         features = np.ascontiguousarray(features, dtype=np.float32)
+        k = self.assign(features)
+        n = np.bincount(k, minlength=self.n_categories).astype(np.float64)
+        sums = np.zeros((self.n_categories, features.shape[1]), dtype=np.float64)
+        np.add.at(sums, k, features.astype(np.float64))
         anchor = np.minimum(self.weights, self.memory)
-        km = MiniBatchKMeans(
-            n_clusters=self.n_categories,
-            init=self.centroids,
-            n_init=1,
-            batch_size=len(features) + self.n_categories,
-            reassignment_ratio=0.0,
-            random_state=self.seed + self.n_fits,
-            compute_labels=False,
-        )
-        x = np.concatenate([self.centroids, features], axis=0)
-        w = np.concatenate([np.maximum(anchor, 1e-6), np.ones(len(features))]).astype(np.float32)
-        with warnings.catch_warnings():
-            # Duplicate (unused) centroids make scikit-learn warn; they are intended.
-            warnings.simplefilter("ignore", ConvergenceWarning)
-            km.partial_fit(x, sample_weight=w)
-        self.weights = anchor + np.bincount(self.assign(features), minlength=self.n_categories)
-        self._set_centroids(km.cluster_centers_)
+        total = anchor + n
+        moved = total > 0
+        centroids = self.centroids.astype(np.float64)
+        centroids[moved] = (anchor[moved, None] * centroids[moved] + sums[moved]) / total[
+            moved, None
+        ]
+        self.weights = total
+        self._set_centroids(centroids)
         self.n_fits += 1
 
     def _set_centroids(self, centroids: np.ndarray) -> None:
         self.centroids = np.ascontiguousarray(centroids, dtype=np.float32)
-        self._c_sq = (self.centroids * self.centroids).sum(axis=1)[None, :]
+        self._c_sq = (self.centroids * self.centroids).sum(axis=1)
+        self._neg2_ct = np.ascontiguousarray(-2.0 * self.centroids.T)
 
     def state_dict(self) -> dict[str, np.ndarray]:
         state = {"weights": self.weights, "n_fits": np.array(self.n_fits)}
@@ -157,10 +163,12 @@ class ConceptualCategories:
       :meth:`update` returns the real categories of all the held observations, so the caller can
       credit their actions.
     * After that, every ``refit_every`` observations the centroids take one identity-preserving
-      step on a ring buffer of the last ``refit_every`` features. Memory is bounded and does not
-      grow with the number of steps.
-    * For each category it keeps the count, the semantic radius (the max and mean distance to the
-      centroid, Def. 4.4(2)) and the per-feature spread.
+      step on a ring buffer of the last ``min(refit_every, buffer_size)`` features. Memory is
+      bounded and does not grow with the number of steps.
+    * It counts the observations credited to each category. :meth:`statistics` gives the semantic
+      radius (the max and mean distance to the centroid, Def. 4.4(2)) and the per-feature spread
+      (Def. 4.4(3)) over the ring buffer, i.e. the recent observations, under the current
+      centroids; nothing but the count is paid for on each step.
 
     Example:
         >>> from cbd_wrappers.features import RunningNormalizer
@@ -177,28 +185,29 @@ class ConceptualCategories:
         warmup: int = 1_000,
         refit_every: int = 10_000,
         seed: int = 0,
+        buffer_size: int = 10_000,
     ) -> None:
         if int(warmup) < int(n_categories):
             raise ValueError(f"warmup ({warmup}) must be >= n_categories ({n_categories})")
         if int(refit_every) < 1:
             raise ValueError(f"refit_every must be >= 1, got {refit_every}")
-        self.kmeans = OnlineKMeans(n_categories, seed=seed, memory=float(refit_every))
+        self.kmeans = OnlineKMeans(
+            n_categories, seed=seed, memory=float(min(refit_every, buffer_size))
+        )
         self.n_categories = int(n_categories)
         self.featurizer = featurizer
         self.warmup = int(warmup)
         self.refit_every = int(refit_every)
+        self.buffer_size = max(1, min(int(buffer_size), self.refit_every))
         self.n_seen = 0
+        self.counts = np.zeros(self.n_categories, dtype=np.int64)
         self._pending: list[np.ndarray] = []
         self._ring: np.ndarray | None = None
         self._ring_pos = 0
         self._ring_full = False
         self._since_refit = 0
-        k = self.n_categories
-        self.counts = np.zeros(k, dtype=np.int64)
-        self.radius_max = np.zeros(k, dtype=np.float64)
-        self.radius_sum = np.zeros(k, dtype=np.float64)
-        self.feature_sum: np.ndarray | None = None
-        self.feature_sq: np.ndarray | None = None
+        self._fused: tuple[np.ndarray, np.ndarray] | None = None
+        self._fused_at = -1
 
     @property
     def fitted(self) -> bool:
@@ -215,7 +224,22 @@ class ConceptualCategories:
         """(B, ...) observations -> (B,) int64 categories. Changes nothing."""
         if not self.fitted:
             return np.zeros(batch_length(obs), dtype=np.int64)
-        return self.kmeans.assign(self.featurize(obs))
+        return self._assign(obs)
+
+    def _assign(self, obs: Any, features: np.ndarray | None = None) -> np.ndarray:
+        # A linear featuriser is folded into the centroid scores (computed once per fit), so the
+        # hot path is one matrix product and an argmin. Every assignment after the first fit goes
+        # through here, so categorize() and update() always agree.
+        if self._fused_at != self.kmeans.n_fits:
+            linear = getattr(self.featurizer, "linear", None)
+            self._fused = self.kmeans.fused(*linear()) if linear is not None else None
+            self._fused_at = self.kmeans.n_fits
+        if self._fused is None:
+            return self.kmeans.assign(self.featurize(obs) if features is None else features)
+        w, c = self._fused
+        scores = self.featurizer.pre(obs) @ w
+        scores += c
+        return scores.argmin(axis=1)
 
     def update(self, obs: Any) -> np.ndarray:
         """Learn from a batch; return the categories of the observations credited by this call.
@@ -237,12 +261,14 @@ class ConceptualCategories:
             return self._first_fit(stateless)
         features = self.featurize(obs)
         self.n_seen += n
-        k, dist = self.kmeans.assign_with_distance(features)
-        self._record(features, k, dist)
-        self._push_ring(features)
+        k = self._assign(obs, features)
+        self._credit(features, k)
         self._since_refit += n
         if self._since_refit >= self.refit_every:
-            self.kmeans.refit(self._ring_contents())
+            recent = self._ring_contents()
+            # An evenly strided subsample is plenty for one k-means step, and keeps a refit to a
+            # few milliseconds however large the buffer is.
+            self.kmeans.refit(recent[:: max(1, len(recent) // _REFIT_SAMPLE)])
             self._since_refit = 0
         return k
 
@@ -252,49 +278,59 @@ class ConceptualCategories:
         features = held if stateless else self.featurize(held)
         self._pending = []
         self.kmeans.fit(features)
-        k, dist = self.kmeans.assign_with_distance(features)
-        self._record(features, k, dist)
-        self._push_ring(features)
+        k = self._assign(held, features) if not stateless else self.kmeans.assign(features)
+        self._credit(features, k)
         return k
 
-    def _record(self, features: np.ndarray, k: np.ndarray, dist: np.ndarray) -> None:
-        kk = self.n_categories
-        if self.feature_sum is None:
-            self.feature_sum = np.zeros((kk, features.shape[1]), dtype=np.float64)
-            self.feature_sq = np.zeros((kk, features.shape[1]), dtype=np.float64)
-        assert self.feature_sq is not None
-        self.counts += np.bincount(k, minlength=kk)
-        self.radius_sum += np.bincount(k, weights=dist, minlength=kk)
-        np.maximum.at(self.radius_max, k, dist)
-        onehot = np.zeros((len(k), kk), dtype=np.float64)
-        onehot[np.arange(len(k)), k] = 1.0
-        f64 = features.astype(np.float64)
-        self.feature_sum += onehot.T @ f64
-        self.feature_sq += onehot.T @ (f64 * f64)
+    def _credit(self, features: np.ndarray, k: np.ndarray) -> None:
+        if len(k) == 1:
+            self.counts[k[0]] += 1
+        else:
+            self.counts += np.bincount(k, minlength=self.n_categories)
+        self._push_ring(features)
 
     def _push_ring(self, features: np.ndarray) -> None:
-        cap = self.refit_every
+        cap = self.buffer_size
         if self._ring is None:
             self._ring = np.zeros((cap, features.shape[1]), dtype=np.float32)
         features = features[-cap:]
-        n = len(features)
-        idx = (self._ring_pos + np.arange(n)) % cap
-        self._ring[idx] = features
-        self._ring_full = self._ring_full or self._ring_pos + n >= cap
-        self._ring_pos = int((self._ring_pos + n) % cap)
+        n, pos = len(features), self._ring_pos
+        head = min(n, cap - pos)
+        self._ring[pos : pos + head] = features[:head]
+        self._ring[: n - head] = features[head:]
+        self._ring_full = self._ring_full or pos + n >= cap
+        self._ring_pos = (pos + n) % cap
 
     def _ring_contents(self) -> np.ndarray:
         assert self._ring is not None
         return self._ring if self._ring_full else self._ring[: self._ring_pos]
 
-    def feature_spread(self) -> np.ndarray:
-        """(K,) mean per-feature standard deviation within each category (Def. 4.4(3))."""
-        if self.feature_sum is None or self.feature_sq is None:
-            return np.zeros(self.n_categories)
-        n = np.maximum(self.counts, 1)[:, None]
-        mean = self.feature_sum / n
-        var = np.maximum(self.feature_sq / n - mean * mean, 0.0)
-        return np.sqrt(var).mean(axis=1)
+    def statistics(self) -> dict[str, np.ndarray]:
+        """(K,) ``radius_max``, ``radius_mean`` and ``feature_spread`` of the recent observations.
+
+        The spread is the mean per-feature standard deviation inside the category. Categories
+        with no recent observation get 0.
+        """
+        kk = self.n_categories
+        zeros = {name: np.zeros(kk) for name in ("radius_max", "radius_mean", "feature_spread")}
+        if self._ring is None or not self.fitted:
+            return zeros
+        x = self._ring_contents().astype(np.float64)
+        k = self.kmeans.assign(x.astype(np.float32))
+        dist = self.kmeans.distance_to(x.astype(np.float32), k).astype(np.float64)
+        n = np.bincount(k, minlength=kk)
+        safe = np.maximum(n, 1)
+        radius_max = np.zeros(kk)
+        np.maximum.at(radius_max, k, dist)
+        onehot = np.zeros((len(k), kk))
+        onehot[np.arange(len(k)), k] = 1.0
+        mean = onehot.T @ x / safe[:, None]
+        var = np.maximum(onehot.T @ (x * x) / safe[:, None] - mean * mean, 0.0)
+        return {
+            "radius_max": radius_max,
+            "radius_mean": np.bincount(k, weights=dist, minlength=kk) / safe,
+            "feature_spread": np.sqrt(var).mean(axis=1),
+        }
 
     def state_dict(self) -> dict[str, np.ndarray]:
         state: dict[str, np.ndarray] = {
@@ -305,8 +341,6 @@ class ConceptualCategories:
         )
         state.update(
             counts=self.counts,
-            radius_max=self.radius_max,
-            radius_sum=self.radius_sum,
             n_seen=np.array(self.n_seen),
             since_refit=np.array(self._since_refit),
             ring_pos=np.array(self._ring_pos),
@@ -316,35 +350,28 @@ class ConceptualCategories:
             state["pending"] = np.concatenate(self._pending, axis=0)
         if self._ring is not None:
             state["ring"] = self._ring
-        if self.feature_sum is not None and self.feature_sq is not None:
-            state["feature_sum"], state["feature_sq"] = self.feature_sum, self.feature_sq
         return state
 
     def load_state_dict(self, state: dict[str, np.ndarray]) -> None:
-        k = self.n_categories
-        for key, shape in (("counts", (k,)), ("radius_max", (k,)), ("radius_sum", (k,))):
-            if np.shape(state[key]) != shape:
-                raise ValueError(f"{key} has shape {np.shape(state[key])}, expected {shape}")
+        counts = np.asarray(state["counts"])
+        if counts.shape != (self.n_categories,) or (counts < 0).any():
+            raise ValueError(f"category counts have shape {counts.shape} or are negative")
+        dim = getattr(self.featurizer, "dim", None)
+        ring = np.array(state["ring"], dtype=np.float32) if "ring" in state else None
+        if ring is not None and (ring.ndim != 2 or len(ring) != self.buffer_size):
+            raise ValueError(
+                f"ring buffer has shape {ring.shape}, expected ({self.buffer_size}, d)"
+            )
         self.featurizer.load_state_dict(_prefixed(state, "featurizer."))
-        self.kmeans.load_state_dict(
-            _prefixed(state, "kmeans."), getattr(self.featurizer, "dim", None)
-        )
-        self.counts = np.asarray(state["counts"], dtype=np.int64).copy()
-        self.radius_max = np.asarray(state["radius_max"], dtype=np.float64).copy()
-        self.radius_sum = np.asarray(state["radius_sum"], dtype=np.float64).copy()
+        self.kmeans.load_state_dict(_prefixed(state, "kmeans."), dim)
+        self.counts = counts.astype(np.int64)
         self.n_seen = int(state["n_seen"])
         self._since_refit = int(state["since_refit"])
         self._ring_pos = int(state["ring_pos"])
         self._ring_full = bool(state["ring_full"])
         self._pending = [np.array(state["pending"])] if "pending" in state else []
-        self._ring = np.array(state["ring"], dtype=np.float32) if "ring" in state else None
-        if self._ring is not None and len(self._ring) != self.refit_every:
-            raise ValueError(f"ring buffer has {len(self._ring)} rows, expected {self.refit_every}")
-        if "feature_sum" in state:
-            self.feature_sum = np.array(state["feature_sum"], dtype=np.float64)
-            self.feature_sq = np.array(state["feature_sq"], dtype=np.float64)
-        else:
-            self.feature_sum = self.feature_sq = None
+        self._ring = ring
+        self._fused_at = -1
 
 
 def _prefixed(state: dict[str, np.ndarray], prefix: str) -> dict[str, np.ndarray]:

@@ -63,10 +63,9 @@ class RunningNormalizer:
         [[0.0, 0.0, 0.0]]
     """
 
-    def __init__(self, shape: tuple[int, ...], epsilon: float = 1e-8, clip: float = 10.0) -> None:
+    def __init__(self, shape: tuple[int, ...], epsilon: float = 1e-8) -> None:
         self.dim = int(np.prod(shape)) if len(shape) else 1
         self.epsilon = epsilon
-        self.clip = clip
         self.mean = np.zeros(self.dim, dtype=np.float64)
         self.var = np.ones(self.dim, dtype=np.float64)
         self.count = 0.0
@@ -98,8 +97,17 @@ class RunningNormalizer:
         self.frozen = True
 
     def __call__(self, obs: np.ndarray) -> np.ndarray:
-        x = obs.reshape(len(obs), -1).astype(np.float32, copy=False)
-        return np.clip((x - self._mean32) * self._inv_std32, -self.clip, self.clip)
+        # No clipping: it would break the affine form that linear() exposes, and k-means does not
+        # need it (an outlier is still assigned to its nearest centroid).
+        return (self.pre(obs) - self._mean32) * self._inv_std32
+
+    def pre(self, obs: np.ndarray) -> np.ndarray:
+        """The input of the affine part: the flattened float32 batch."""
+        return obs.reshape(len(obs), -1).astype(np.float32, copy=False)
+
+    def linear(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(A, b)`` with ``self(obs) == self.pre(obs) @ A + b``."""
+        return np.diag(self._inv_std32), -self._mean32 * self._inv_std32
 
     def state_dict(self) -> dict[str, np.ndarray]:
         return {
@@ -171,6 +179,14 @@ class PixelFeaturizer:
 
     def __call__(self, obs: np.ndarray) -> np.ndarray:
         return self.pool(obs) @ self.components
+
+    def pre(self, obs: np.ndarray) -> np.ndarray:
+        """The input of the linear part: the pooled frames."""
+        return self.pool(obs)
+
+    def linear(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(A, b)`` with ``self(obs) == self.pre(obs) @ A + b``."""
+        return self.components, np.zeros(self.dim, dtype=np.float32)
 
     def update(self, obs: np.ndarray) -> None:
         """Stateless: the projection is fixed at construction."""

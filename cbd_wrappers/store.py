@@ -97,6 +97,9 @@ class BeliefStore:
             self._squash = bool(bounded.all())
             self._scale = ((high - low) / 2.0).astype(np.float64) if self._squash else None
             self._bias = ((high + low) / 2.0).astype(np.float64) if self._squash else None
+            if self._squash:
+                self._inv_scale = 1.0 / self._scale
+                self._unit_tol = 1.0 + 1e-5 * np.maximum(1.0, 1.0 / self._scale)
             self.belief = GaussianBelief(
                 self.n_categories, int(low.size), 0.0, prior_var, var_floor, decay
             )
@@ -112,6 +115,21 @@ class BeliefStore:
             refit_every=refit_every,
             seed=self.seed,
         )
+        self._action_shape = tuple(action_space.shape or ())
+        self._action_start = int(getattr(action_space, "start", 0))
+        self._n_choices = int(getattr(action_space, "n", 0))
+        self._obs_shape = tuple(observation_space.shape or ())
+        self._obs_range: tuple[Any, Any] | None = None
+        if isinstance(observation_space, spaces.Discrete):
+            start = int(observation_space.start)
+            self._obs_range = (start, start + int(observation_space.n))
+        elif isinstance(observation_space, spaces.MultiDiscrete):
+            self._obs_range = (
+                observation_space.start,
+                observation_space.start + observation_space.nvec,
+            )
+        elif isinstance(observation_space, spaces.MultiBinary):
+            self._obs_range = (0, 2)
         self._pending_actions: list[np.ndarray] = []
         self.frozen = False
         self._torch_cache: dict[str, Any] = {}
@@ -156,7 +174,7 @@ class BeliefStore:
         if self.frozen:
             return
         n = self.check_observations(obs)
-        internal = self.check_actions(actions, n)
+        internal = self._internal(self.check_actions(actions, n))
         credited = self.ccf.update(obs)
         self._pending_actions.append(internal)
         if len(credited):
@@ -168,6 +186,15 @@ class BeliefStore:
     def prior(self, categories: Any) -> Any:
         """Belief for each category: (B, A) probabilities, or ``(mean, var)`` each (B, D)."""
         return self.belief.prior(self._check_categories(categories))
+
+    def prior_of(self, category: int) -> Any:
+        """The prior of one category (a copy): (A,) probabilities or ``(mean, var)``, each (D,)."""
+        if not 0 <= int(category) < self.n_categories:
+            raise ValueError(f"category must be in [0, {self.n_categories}), got {category}")
+        table = self.belief.table()
+        if isinstance(table, tuple):
+            return table[0][category].copy(), table[1][category].copy()
+        return table[category].copy()
 
     def prior_torch(self, categories: Any, device: str | torch.device = "cpu") -> Any:
         """:meth:`prior` as tensors on ``device``; ``categories`` may be a tensor already there.
@@ -205,12 +232,8 @@ class BeliefStore:
 
     # ------------------------------------------------------------------ actions
     def to_presquash(self, actions: np.ndarray) -> np.ndarray:
-        """Env-space Box actions (B, *shape) -> pre-squash (B, D) float64."""
-        a = np.asarray(actions, dtype=np.float64).reshape(len(actions), -1)
-        if not self._squash:
-            return a
-        unit = np.clip((a - self._bias) / self._scale, -1.0 + _SQUASH_EPS, 1.0 - _SQUASH_EPS)
-        return np.arctanh(unit)
+        """Env-space Box actions (B, *shape) -> pre-squash (B, D) float64 (validated)."""
+        return self._internal(self.check_actions(actions, len(actions)))
 
     def from_presquash(self, u: np.ndarray) -> np.ndarray:
         """Pre-squash (B, D) -> env-space actions (B, *shape) in the action space's dtype."""
@@ -236,68 +259,76 @@ class BeliefStore:
         """Raise ``ValueError`` unless ``obs`` is a finite batch for the space; return B."""
         if self._featurizer_kind == "custom":
             return batch_length(obs)
-        space = self.observation_space
         x = np.asarray(obs)
-        shape = tuple(space.shape or ())
-        if x.ndim != len(shape) + 1 or x.shape[1:] != shape:
+        if x.shape[1:] != self._obs_shape or x.ndim != len(self._obs_shape) + 1:
+            shape = ", ".join(map(str, self._obs_shape))
             raise ValueError(
-                f"observations must have shape (B, {', '.join(map(str, shape))}) for {space}, "
+                f"observations must have shape (B, {shape}) for {self.observation_space}, "
                 f"got {x.shape}; pass obs[None] for a single observation"
             )
-        if x.dtype.kind == "f" and not np.isfinite(x).all():
-            raise ValueError("observations contain NaN or inf")
-        if x.dtype.kind not in "biuf":
+        kind = x.dtype.kind
+        if kind == "f":
+            if not np.isfinite(x).all():
+                raise ValueError("observations contain NaN or inf")
+        elif kind not in "biu":
             raise ValueError(f"observations must be numeric, got dtype {x.dtype}")
-        if isinstance(space, spaces.Discrete | spaces.MultiDiscrete | spaces.MultiBinary):
-            if x.dtype.kind == "f" and (x != np.round(x)).any():
+        if self._obs_range is not None:
+            low, high = self._obs_range
+            if kind == "f" and (x != np.round(x)).any():
                 raise ValueError("discrete observations must be integers")
-            low = np.asarray(getattr(space, "start", 0))
-            high = (
-                low + (space.n if isinstance(space, spaces.Discrete) else space.nvec)
-                if not isinstance(space, spaces.MultiBinary)
-                else 2
-            )
             if x.size and ((x < low).any() or (x >= high).any()):
-                raise ValueError(f"observations out of range for {space}")
+                raise ValueError(f"observations out of range for {self.observation_space}")
         return len(x)
 
     def check_actions(self, actions: Any, n: int) -> np.ndarray:
-        """Raise ``ValueError`` unless ``actions`` is a valid batch of ``n``; return them internal.
+        """Raise ``ValueError`` unless ``actions`` is a valid batch of ``n``; return them checked.
 
-        Internal means 0-based int64 indices for Discrete, pre-squash (n, D) float64 for Box.
+        Discrete actions come back as 0-based int64 indices; Box actions as the (n, D) array
+        rescaled to [-1, 1] when the box is bounded (see :meth:`_internal`).
         """
         a = np.asarray(actions)
-        space = self.action_space
-        if isinstance(space, spaces.Discrete):
+        if self.discrete:
             if a.shape != (n,):
                 raise ValueError(f"discrete actions must have shape ({n},), got {a.shape}")
-            if a.dtype.kind == "f":
+            kind = a.dtype.kind
+            if kind == "f":
                 if not np.isfinite(a).all():
                     raise ValueError("actions contain NaN or inf")
                 if (a != np.round(a)).any():
                     raise ValueError("discrete actions must be integers")
-            elif a.dtype.kind not in "iu":
+            elif kind not in "iu":
                 raise ValueError(f"discrete actions must be integers, got dtype {a.dtype}")
-            idx = a.astype(np.int64) - int(space.start)
-            if n and (idx.min() < 0 or idx.max() >= space.n):
-                bad = a[(idx < 0) | (idx >= space.n)][0]
-                raise ValueError(f"action {bad} is out of range for {space}")
+            idx = a.astype(np.int64) - self._action_start
+            if n == 1:
+                bad = not 0 <= int(idx[0]) < self._n_choices
+            else:
+                bad = n > 0 and (idx.min() < 0 or idx.max() >= self._n_choices)
+            if bad:
+                first = a[(idx < 0) | (idx >= self._n_choices)][0]
+                raise ValueError(f"action {first} is out of range for {self.action_space}")
             return idx
-        assert isinstance(space, spaces.Box)
-        if a.shape != (n, *space.shape):
-            raise ValueError(f"actions must have shape ({n}, {space.shape}), got {a.shape}")
+        if a.shape != (n, *self._action_shape):
+            raise ValueError(f"actions must have shape ({n}, {self._action_shape}), got {a.shape}")
         if a.dtype.kind not in "iuf":
             raise ValueError(f"actions must be numeric, got dtype {a.dtype}")
-        if not np.isfinite(a).all():
-            raise ValueError("actions contain NaN or inf")
-        if self._squash:
-            flat = a.reshape(n, -1)
-            tol = 1e-5 * np.maximum(self._scale, 1.0)
-            if (
-                (flat < self._bias - self._scale - tol) | (flat > self._bias + self._scale + tol)
-            ).any():
-                raise ValueError(f"actions are outside the bounds of {space}")
-        return self.to_presquash(a)
+        flat = a.reshape(n, -1)
+        if not self._squash:
+            if not np.isfinite(flat).all():
+                raise ValueError("actions contain NaN or inf")
+            return flat
+        unit = (flat - self._bias) * self._inv_scale
+        # One comparison catches NaN, inf and out-of-bounds alike (NaN compares False).
+        if not (np.abs(unit) <= self._unit_tol).all():
+            if not np.isfinite(flat).all():
+                raise ValueError("actions contain NaN or inf")
+            raise ValueError(f"actions are outside the bounds of {self.action_space}")
+        return unit
+
+    def _internal(self, checked: np.ndarray) -> np.ndarray:
+        """What the belief learns from: indices, or pre-squash (atanh of the unit action)."""
+        if self.discrete or not self._squash:
+            return checked if self.discrete else checked.astype(np.float64)
+        return np.arctanh(np.clip(checked, -1.0 + _SQUASH_EPS, 1.0 - _SQUASH_EPS))
 
     def _check_categories(self, categories: Any) -> np.ndarray:
         k = np.asarray(categories)
@@ -309,21 +340,24 @@ class BeliefStore:
 
     # ------------------------------------------------------------------ reporting
     def summary(self) -> list[dict[str, Any]]:
-        """One dict per category: count, semantic radius, spread and the belief's preference."""
+        """One dict per category: count, semantic radius, spread and the belief's preference.
+
+        ``count`` is every pair credited so far; the radius and spread describe the recent
+        observations (the last ``refit_every``) under the current centroids.
+        """
         counts = self.ccf.counts.copy()
         if not self.fitted:
             counts[0] += self.ccf.n_pending  # before the first fit everything is category 0
-        radius_mean = self.ccf.radius_sum / np.maximum(self.ccf.counts, 1)
-        spread = self.ccf.feature_spread()
+        stats = self.ccf.statistics()
         table = self.belief.table()
         rows = []
         for k in range(self.n_categories):
             row: dict[str, Any] = {
                 "category": k,
                 "count": int(counts[k]),
-                "radius_max": float(self.ccf.radius_max[k]),
-                "radius_mean": float(radius_mean[k]),
-                "feature_spread": float(spread[k]),
+                "radius_max": float(stats["radius_max"][k]),
+                "radius_mean": float(stats["radius_mean"][k]),
+                "feature_spread": float(stats["feature_spread"][k]),
             }
             if isinstance(table, tuple):
                 mean, var = table[0][k], table[1][k]

@@ -21,15 +21,55 @@ def _make_rng(seed: int | None) -> np.random.Generator:
     )
 
 
-class CBDBeliefWrapper(gym.Wrapper):
+class _PendingPairs:
+    """Executed (observation, action) pairs waiting to be credited in one batched ``observe``.
+
+    Crediting pairs one at a time costs a dozen small numpy calls per step; batching them makes
+    the wrapper's cost per step a categorisation and a lookup. The beliefs lag by at most
+    ``flush_every`` pairs, which is harmless for learning; :meth:`flush` credits them now.
+    """
+
+    def __init__(self, store: BeliefStore, flush_every: int) -> None:
+        if int(flush_every) < 1:
+            raise ValueError(f"flush_every must be >= 1, got {flush_every}")
+        self.store = store
+        self.flush_every = int(flush_every)
+        self._obs: list[np.ndarray] = []
+        self._actions: list[np.ndarray] = []
+        self._n = 0
+
+    def add(self, obs: np.ndarray, actions: np.ndarray) -> None:
+        """Add a batch of rows (already validated)."""
+        self._obs.append(obs)
+        self._actions.append(actions)
+        self._n += len(actions)
+        if self._n >= self.flush_every:
+            self.flush()
+
+    def flush(self) -> None:
+        if not self._n:
+            return
+        obs, actions = self._obs, self._actions
+        self._obs, self._actions, self._n = [], [], 0
+        if len(obs) == 1:
+            self.store.observe(obs[0], actions[0])
+        else:
+            self.store.observe(np.concatenate(obs), np.concatenate(actions))
+
+    def __len__(self) -> int:
+        return self._n
+
+
+class CBDBeliefWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
     """Categorise each observation, learn beliefs from executed actions, report priors.
 
     * ``reset`` and ``step`` add ``info["cbd"] = {"category", "prior", "beta", "action",
       "blended"}``; ``prior`` is the (A,) probabilities or a ``(mean, var)`` pair in pre-squash
       space.
     * ``step(a)`` credits (previous observation, executed action) to the store, unless the store
-      is frozen. β follows ``beta`` (a number or a :class:`Schedule`) over the wrapper's learning
-      steps.
+      is frozen. Pairs are credited in batches of ``flush_every`` (1 credits each at once); call
+      :meth:`flush` before reading counts or saving mid-run (``close`` flushes too). β follows
+      ``beta`` (a number or a :class:`Schedule`) over the wrapper's learning steps.
     * ``blend_actions=True`` does policy shaping: with probability β the agent's action is
       replaced by a draw from the current category's prior. For discrete actions this samples
       exactly from ``b = (1-β)π + βP_k``. ``info["cbd"]["action"]`` is what was executed: train
@@ -48,6 +88,7 @@ class CBDBeliefWrapper(gym.Wrapper):
         ...     obs, r, term, trunc, info = env.step(env.action_space.sample())
         ...     if term or trunc:
         ...         obs, info = env.reset()
+        >>> env.flush()
         >>> env.store.n_observed
         40
     """
@@ -59,9 +100,19 @@ class CBDBeliefWrapper(gym.Wrapper):
         beta: float | Schedule = 0.0,
         blend_actions: bool = False,
         seed: int | None = None,
+        flush_every: int = 64,
         **store_kwargs: Any,
     ) -> None:
-        super().__init__(env)
+        gym.utils.RecordConstructorArgs.__init__(
+            self,
+            store=store,
+            beta=beta,
+            blend_actions=blend_actions,
+            seed=seed,
+            flush_every=flush_every,
+            **store_kwargs,
+        )
+        gym.Wrapper.__init__(self, env)
         if store is not None and store_kwargs:
             raise TypeError(f"pass either a store or store options, not both: {list(store_kwargs)}")
         self.store = store or BeliefStore(env.observation_space, env.action_space, **store_kwargs)
@@ -71,10 +122,19 @@ class CBDBeliefWrapper(gym.Wrapper):
         self._rng = _make_rng(seed)
         self._obs: Any = None
         self._category = 0
+        self._pending = _PendingPairs(self.store, flush_every)
 
     @property
     def beta(self) -> float:
         return self.beta_schedule(self.num_steps)
+
+    def flush(self) -> None:
+        """Credit the pairs still waiting in the batch to the store now."""
+        self._pending.flush()
+
+    def close(self) -> None:
+        self.flush()
+        super().close()
 
     def reset(
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
@@ -95,26 +155,25 @@ class CBDBeliefWrapper(gym.Wrapper):
             executed = self.store.sample(np.array([self._category]), self._rng)[0]
             blended = True
         # Validate before the env moves, so a bad action leaves env and store as they were.
-        self.store.check_actions(np.asarray(executed)[None], 1)
+        batch_action = np.asarray(executed)[None]
+        self.store.check_actions(batch_action, 1)
         obs, reward, terminated, truncated, info = self.env.step(executed)
         if not self.store.frozen:
-            self.store.observe(np.asarray(self._obs)[None], np.asarray(executed)[None])
+            self._pending.add(self._batch_obs, batch_action)
             self.num_steps += 1
         self._remember(obs)
-        info = dict(info)
         info["cbd"] = self._cbd_info(executed, blended)
         return obs, reward, terminated, truncated, info
 
     def _remember(self, obs: Any) -> None:
         self._obs = obs
-        self._category = int(self.store.categorize(np.asarray(obs)[None])[0])
+        self._batch_obs = np.array(obs)[None]  # a copy: envs may reuse their buffers
+        self._category = int(self.store.categorize(self._batch_obs)[0])
 
     def _cbd_info(self, action: Any, blended: bool) -> dict[str, Any]:
-        prior = self.store.prior(np.array([self._category]))
-        prior = tuple(p[0] for p in prior) if isinstance(prior, tuple) else prior[0]
         return {
             "category": self._category,
-            "prior": prior,
+            "prior": self.store.prior_of(self._category),
             "beta": self.beta,
             "action": action,
             "blended": blended,
@@ -130,6 +189,7 @@ class CBDBeliefVectorWrapper(VectorWrapper):
     * ``info["cbd"]`` follows Gymnasium's vector layout: arrays with one row per env, each with a
       ``_key`` mask, and ``info["_cbd"]``. ``action`` holds the executed actions and
       ``credited`` says which were fed to the store.
+    * Pairs are credited in batches of at least ``flush_every`` (see :meth:`flush`).
     * β advances by the number of credited env steps, like CleanRL's ``global_step``.
     * The store lives in this (main) process, so ``AsyncVectorEnv`` works as well as
       ``SyncVectorEnv``.
@@ -137,7 +197,7 @@ class CBDBeliefVectorWrapper(VectorWrapper):
     Example:
         >>> import gymnasium as gym
         >>> envs = CBDBeliefVectorWrapper(gym.make_vec("CartPole-v1", num_envs=4),
-        ...                               n_categories=4, warmup=16)
+        ...                               n_categories=4, warmup=16, flush_every=1)
         >>> obs, info = envs.reset(seed=0)
         >>> obs, r, term, trunc, info = envs.step(envs.action_space.sample())
         >>> info["cbd"]["category"].shape, envs.store.n_observed
@@ -151,6 +211,7 @@ class CBDBeliefVectorWrapper(VectorWrapper):
         beta: float | Schedule = 0.0,
         blend_actions: bool = False,
         seed: int | None = None,
+        flush_every: int = 64,
         **store_kwargs: Any,
     ) -> None:
         super().__init__(env)
@@ -166,14 +227,28 @@ class CBDBeliefVectorWrapper(VectorWrapper):
         )
         self.num_steps = 0
         self._rng = _make_rng(seed)
+        self._pending = _PendingPairs(self.store, flush_every)
         self._obs: np.ndarray | None = None
         self._categories = np.zeros(self.num_envs, dtype=np.int64)
         self._resetting = np.zeros(self.num_envs, dtype=bool)
         self._all = np.ones(self.num_envs, dtype=bool)
+        self._none = np.zeros(self.num_envs, dtype=bool)
+        self._masks = {
+            f"_{key}": self._all
+            for key in ("category", "prior", "beta", "action", "blended", "credited")
+        }
 
     @property
     def beta(self) -> float:
         return self.beta_schedule(self.num_steps)
+
+    def flush(self) -> None:
+        """Credit the pairs still waiting in the batch to the store now."""
+        self._pending.flush()
+
+    def close(self, **kwargs: Any) -> None:
+        self.flush()
+        super().close(**kwargs)
 
     def reset(
         self, *, seed: int | list[int] | None = None, options: dict[str, Any] | None = None
@@ -190,54 +265,51 @@ class CBDBeliefVectorWrapper(VectorWrapper):
             self._obs[mask] = obs[mask]
             self._resetting[mask] = False
         self._categories = self.store.categorize(self._obs)
+        space = self.single_action_space
+        no_action = np.zeros((self.num_envs, *space.shape), space.dtype)
         info = dict(info)
-        executed = np.zeros(
-            (self.num_envs, *self.single_action_space.shape), self.single_action_space.dtype
-        )
-        self._add_cbd_info(
-            info, executed, np.zeros(self.num_envs, bool), np.zeros(self.num_envs, bool)
-        )
+        self._add_cbd_info(info, no_action, self._none, self._none)
         return obs, info
 
     def step(self, actions: Any) -> tuple[Any, Any, Any, Any, dict[str, Any]]:
         if self._obs is None:
             raise gym.error.ResetNeeded("call reset() before step()")
         executed = np.array(actions, copy=True)
-        blended = np.zeros(self.num_envs, dtype=bool)
+        blended = self._none
         beta = self.beta
         if self.blend_actions and beta > 0.0:
             blended = (self._rng.random(self.num_envs) < beta) & ~self._resetting
             if blended.any():
                 executed[blended] = self.store.sample(self._categories[blended], self._rng)
-        credited = ~self._resetting if self.autoreset_mode == AutoresetMode.NEXT_STEP else self._all
+        next_step = self.autoreset_mode == AutoresetMode.NEXT_STEP
+        credited = ~self._resetting if next_step else self._all
+        # Validate before the envs move, so a bad action leaves envs and store as they were.
         self.store.check_actions(executed, self.num_envs)
         obs, reward, terminated, truncated, info = self.env.step(executed)
-        if not self.store.frozen and credited.any():
-            if credited.all():
-                self.store.observe(self._obs, executed)
+        n_credited = int(credited.sum())
+        if not self.store.frozen and n_credited:
+            if n_credited == self.num_envs:
+                self._pending.add(self._obs, executed)
             else:
-                self.store.observe(self._obs[credited], executed[credited])
-            self.num_steps += int(credited.sum())
-        if self.autoreset_mode == AutoresetMode.NEXT_STEP:
+                self._pending.add(self._obs[credited], executed[credited])
+            self.num_steps += n_credited
+        if next_step:
             self._resetting = np.logical_or(terminated, truncated)
         self._obs = np.array(obs, copy=True)
         self._categories = self.store.categorize(self._obs)
-        info = dict(info)
         self._add_cbd_info(info, executed, blended, credited)
         return obs, reward, terminated, truncated, info
 
     def _add_cbd_info(
         self, info: dict[str, Any], executed: np.ndarray, blended: np.ndarray, credited: np.ndarray
     ) -> None:
-        cbd = {
+        info["cbd"] = {
             "category": self._categories,
             "prior": self.store.prior(self._categories),
             "beta": np.full(self.num_envs, self.beta),
             "action": executed,
             "blended": blended,
-            "credited": np.array(credited, copy=True),
+            "credited": credited,
+            **self._masks,
         }
-        for key in list(cbd):
-            cbd[f"_{key}"] = self._all
-        info["cbd"] = cbd
         info["_cbd"] = self._all

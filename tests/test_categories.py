@@ -120,3 +120,21 @@ def test_pixel_featurizer_handles_layouts():
 def test_warmup_must_cover_the_categories():
     with pytest.raises(ValueError, match="warmup"):
         BeliefStore(spaces.Box(-1, 1, (2,)), spaces.Discrete(2), n_categories=16, warmup=8)
+
+
+def test_refit_step_equals_scikit_learn_weighted_partial_fit(rng):
+    from sklearn.cluster import MiniBatchKMeans
+
+    from cbd_wrappers import OnlineKMeans
+
+    km = OnlineKMeans(4, seed=0, memory=300.0)
+    km.fit(blobs(rng, 500))
+    before, anchor = km.centroids.copy(), np.minimum(km.weights, km.memory)
+    recent = blobs(rng, 400, shift=0.3)
+    km.refit(recent)
+    reference = MiniBatchKMeans(
+        n_clusters=4, init=before, n_init=1, batch_size=404, reassignment_ratio=0.0
+    )
+    weights = np.concatenate([anchor, np.ones(len(recent))]).astype(np.float32)
+    reference.partial_fit(np.concatenate([before, recent]), sample_weight=weights)
+    np.testing.assert_allclose(km.centroids, reference.cluster_centers_, atol=1e-5)

@@ -1,0 +1,348 @@
+"""What CBDDQN, CBDSAC and CBDPPO share: the CBD knobs, the belief store, β, logging, save/load.
+
+The store is built from the algorithm's (single-env) spaces and fed with the (observation,
+executed action) pairs that the algorithm collects. Observations reach the store un-normalised
+(``VecNormalize`` is undone), so categories do not drift with the normaliser's statistics.
+
+Persistence: SB3's archive is written as usual (the store is excluded from SB3's pickled data),
+then the store is added to the same zip as one more member, ``cbd_beliefs.npz``, written by
+:meth:`cbd_wrappers.BeliefStore.save` (arrays + a JSON header, no pickle). SB3's loader ignores
+members it does not know, so the archive stays a valid SB3 file.
+"""
+
+from __future__ import annotations
+
+import io
+import os
+import pathlib
+import tempfile
+import warnings
+import zipfile
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+import torch as th
+from gymnasium import spaces
+
+from cbd_wrappers.schedules import SCHEDULES, Schedule, make_schedule
+from cbd_wrappers.store import BeliefStore
+
+BELIEFS_MEMBER = "cbd_beliefs.npz"
+# Collected pairs are handed to the store in batches: one batched ``observe`` costs about as much
+# as a single-pair one, and a prior that lags by a few hundred transitions changes nothing.
+FLUSH_EVERY = 256
+# BeliefStore arguments that the CBD knobs already set.
+_RESERVED_STORE_KWARGS = ("observation_space", "action_space", "n_categories", "decay", "seed")
+
+PathLike = str | pathlib.Path | io.BufferedIOBase
+
+
+def _check_unit(name: str, value: float, *, open_low: bool = False) -> float:
+    value = float(value)
+    ok = (0.0 < value <= 1.0) if open_low else (0.0 <= value <= 1.0)
+    if not ok:
+        bounds = "(0, 1]" if open_low else "[0, 1]"
+        raise ValueError(f"{name} must be in {bounds}, got {value}")
+    return value
+
+
+class PriorLookup:
+    """Observations as the network sees them -> the store's prior for them, as tensors.
+
+    ``raw_obs`` turns a batch (tensor or array, possibly normalised) into the un-normalised numpy
+    batch that :meth:`BeliefStore.categorize` expects. The categories of the latest lookup are
+    kept for logging.
+    """
+
+    def __init__(self, store: BeliefStore, raw_obs: Callable[[Any], np.ndarray]) -> None:
+        self.store = store
+        self.raw_obs = raw_obs
+        self.last_categories: np.ndarray | None = None
+
+    def categories(self, obs: Any) -> np.ndarray:
+        k = self.store.categorize(self.raw_obs(obs))
+        self.last_categories = k
+        return k
+
+    def __call__(self, obs: Any, device: th.device | str = "cpu") -> Any:
+        """Discrete: (B, A) probabilities; Box: ``(mean, var)`` (B, D) each, pre-tanh space."""
+        return self.store.prior_torch(self.categories(obs), device)
+
+
+class CBDMixin:
+    """CBD state and plumbing, mixed in before the SB3 algorithm class (``CBDDQN(CBDMixin, DQN)``).
+
+    Subclasses call :meth:`_cbd_configure` before ``super().__init__`` (SB3 builds the model inside
+    its constructor) and :meth:`_cbd_setup` at the end of ``_setup_model``.
+    """
+
+    belief_store: BeliefStore
+    n_categories: int
+    beta_start: float
+    beta_final: float
+    beta_fraction: float
+    beta_schedule: str
+    belief_forgetting: float
+    store_kwargs: dict[str, Any]
+
+    # These come from the SB3 algorithm the mixin is combined with.
+    observation_space: spaces.Space[Any]
+    action_space: spaces.Space[Any]
+    seed: int | None
+    _current_progress_remaining: float
+    _vec_normalize_env: Any
+    logger: Any
+
+    # ------------------------------------------------------------------ set-up
+    def _cbd_configure(
+        self,
+        n_categories: int,
+        beta_start: float,
+        beta_final: float,
+        beta_fraction: float,
+        beta_schedule: str,
+        belief_forgetting: float,
+        store_kwargs: dict[str, Any] | None,
+    ) -> None:
+        if int(n_categories) != n_categories or int(n_categories) < 1:
+            raise ValueError(f"n_categories must be a positive integer, got {n_categories}")
+        self.n_categories = int(n_categories)
+        self.beta_start = _check_unit("beta_start", beta_start)
+        self.beta_final = _check_unit("beta_final", beta_final)
+        self.beta_fraction = _check_unit("beta_fraction", beta_fraction, open_low=True)
+        if beta_schedule not in SCHEDULES:
+            raise ValueError(f"unknown beta_schedule {beta_schedule!r}; choose one of {SCHEDULES}")
+        self.beta_schedule = beta_schedule
+        self.belief_forgetting = _check_unit("belief_forgetting", belief_forgetting, open_low=True)
+        store_kwargs = dict(store_kwargs or {})
+        clash = sorted(set(store_kwargs) & set(_RESERVED_STORE_KWARGS))
+        if clash:
+            raise ValueError(
+                f"store_kwargs may not set {clash}: use the n_categories / belief_forgetting "
+                "arguments (the store's seed is the algorithm's seed)"
+            )
+        self.store_kwargs = store_kwargs
+        self._cbd_pending: list[tuple[np.ndarray, np.ndarray]] = []
+        self._cbd_pending_count = 0
+
+    def _cbd_setup(self) -> None:
+        """Build a fresh store from the env's spaces (called from ``_setup_model``)."""
+        self.belief_store = BeliefStore(
+            self.observation_space,
+            self.action_space,
+            n_categories=self.n_categories,
+            decay=self.belief_forgetting,
+            seed=0 if self.seed is None else int(self.seed),
+            **self.store_kwargs,
+        )
+        self._cbd_pending, self._cbd_pending_count = [], 0
+        self._cbd_attach()
+
+    def _cbd_attach(self) -> None:
+        """(Re)connect the store to whatever uses it; subclasses also wire it into the policy."""
+        self._cbd_lookup = PriorLookup(self.belief_store, self._cbd_raw_obs)
+
+    def _excluded_save_params(self) -> list[str]:
+        # The store travels as its own npz member; the rest is rebuilt from the knobs.
+        return [
+            *super()._excluded_save_params(),  # type: ignore[misc]
+            "belief_store",
+            "_cbd_lookup",
+            "_cbd_pending",
+            "_cbd_pending_count",
+        ]
+
+    # ------------------------------------------------------------------ β
+    @property
+    def beta_schedule_fn(self) -> Schedule:
+        """β as a function of training progress in [0, 1] (like SB3's exploration schedule)."""
+        return make_schedule(
+            self.beta_schedule, self.beta_start, self.beta_final, self.beta_fraction
+        )
+
+    @property
+    def cbd_beta(self) -> float:
+        """β_t at the current point of training."""
+        progress = min(max(1.0 - float(self._current_progress_remaining), 0.0), 1.0)
+        return self.beta_schedule_fn(progress)
+
+    # ------------------------------------------------------------------ observations
+    def _cbd_raw_obs(self, obs: Any) -> np.ndarray:
+        if isinstance(obs, dict):
+            raise TypeError("CBD algorithms do not support Dict observations")
+        x = obs.detach().cpu().numpy() if isinstance(obs, th.Tensor) else np.asarray(obs)
+        if self._vec_normalize_env is not None:
+            x = self._vec_normalize_env.unnormalize_obs(x)
+        shape = self.observation_space.shape
+        if shape is not None:
+            # SB3 keeps Discrete observations as (B, 1); the store wants the space's own shape.
+            x = x.reshape(len(x), *shape)
+        return x
+
+    # ------------------------------------------------------------------ feeding the store
+    def _cbd_queue(self, obs: Any, actions: Any) -> None:
+        """Queue un-normalised observations with the actions executed in them."""
+        obs = np.asarray(obs)
+        shape = self.observation_space.shape
+        if shape is not None:
+            obs = obs.reshape(len(obs), *shape)
+        self._cbd_pending.append((np.array(obs), np.array(actions)))
+        self._cbd_pending_count += len(obs)
+
+    def _cbd_flush(self) -> None:
+        """Credit every queued (observation, executed action) pair to the store."""
+        if not self._cbd_pending:
+            return
+        obs = np.concatenate([o for o, _ in self._cbd_pending], axis=0)
+        act = np.concatenate([a for _, a in self._cbd_pending], axis=0)
+        self._cbd_pending, self._cbd_pending_count = [], 0
+        self.belief_store.observe(obs, act)
+
+    # ------------------------------------------------------------------ logging
+    def _cbd_record(self, categories: np.ndarray | None) -> None:
+        self.logger.record("cbd/beta", self.cbd_beta)
+        self.logger.record("cbd/categories_used", self.belief_store.categories_used)
+        if categories is not None and len(categories):
+            entropy = float(self.belief_store.prior_entropy(categories).mean())
+            self.logger.record("cbd/prior_entropy", entropy)
+
+    # ------------------------------------------------------------------ learn / save / load
+    def learn(self, *args: Any, **kwargs: Any) -> Any:
+        try:
+            return super().learn(*args, **kwargs)  # type: ignore[misc]
+        finally:
+            # Pairs collected since the last flush are not lost when training stops.
+            self._cbd_flush()
+
+    def save(
+        self,
+        path: PathLike,
+        exclude: Any = None,
+        include: Any = None,
+    ) -> None:
+        """SB3's ``save``, plus the belief store as the archive member ``cbd_beliefs.npz``."""
+        self._cbd_flush()
+        super().save(path, exclude=exclude, include=include)  # type: ignore[misc]
+        with tempfile.TemporaryDirectory() as tmp:
+            tmp_file = os.path.join(tmp, BELIEFS_MEMBER)
+            self.belief_store.save(tmp_file)
+            with open(tmp_file, "rb") as fh:
+                payload = fh.read()
+        if isinstance(path, str | os.PathLike):
+            target = pathlib.Path(path)
+            if target.suffix == "":
+                target = pathlib.Path(f"{target}.zip")  # where SB3 wrote it
+            with zipfile.ZipFile(target, mode="a") as archive:
+                archive.writestr(BELIEFS_MEMBER, payload)
+            return
+        try:
+            path.seek(0)
+            with zipfile.ZipFile(path, mode="a") as archive:  # type: ignore[arg-type]
+                archive.writestr(BELIEFS_MEMBER, payload)
+        except (OSError, io.UnsupportedOperation, zipfile.BadZipFile) as exc:
+            raise TypeError(
+                "saving a CBD model to a file object needs a readable, seekable one (e.g. "
+                f"io.BytesIO or open(path, 'w+b')) to add the belief store: {exc}"
+            ) from exc
+
+    @classmethod
+    def load(
+        cls,
+        path: PathLike,
+        env: Any = None,
+        device: th.device | str = "auto",
+        custom_objects: dict[str, Any] | None = None,
+        print_system_info: bool = False,
+        force_reset: bool = True,
+        **kwargs: Any,
+    ) -> Any:
+        """SB3's ``load``, then the belief store from the archive's ``cbd_beliefs.npz``."""
+        model = super().load(  # type: ignore[misc]
+            path,
+            env=env,
+            device=device,
+            custom_objects=custom_objects,
+            print_system_info=print_system_info,
+            force_reset=force_reset,
+            **kwargs,
+        )
+        payload = _read_member(path, BELIEFS_MEMBER)
+        if payload is None:
+            warnings.warn(
+                f"{path!r} has no {BELIEFS_MEMBER} (saved by plain SB3?): starting from an empty "
+                "belief store",
+                stacklevel=2,
+            )
+            return model
+        featurizer = model.store_kwargs.get("featurizer")
+        with tempfile.TemporaryDirectory() as tmp:
+            # BeliefStore.load reads a path (its error messages name it).
+            tmp_file = os.path.join(tmp, BELIEFS_MEMBER)
+            with open(tmp_file, "wb") as fh:
+                fh.write(payload)
+            try:
+                model.belief_store = BeliefStore.load(
+                    tmp_file,
+                    observation_space=model.observation_space,
+                    action_space=model.action_space,
+                    featurizer=featurizer if callable(featurizer) else None,
+                )
+            except ValueError as exc:
+                raise ValueError(f"{BELIEFS_MEMBER} in {path!r}: {exc}") from exc
+        model._cbd_attach()
+        return model
+
+
+def _read_member(path: PathLike, member: str) -> bytes | None:
+    if isinstance(path, str | os.PathLike):
+        source = pathlib.Path(path)
+        if not source.exists() and pathlib.Path(f"{source}.zip").exists():
+            source = pathlib.Path(f"{source}.zip")  # SB3's loader tries the same
+        handle: Any = source
+    else:
+        path.seek(0)
+        handle = path
+    try:
+        with zipfile.ZipFile(handle) as archive:
+            if member not in archive.namelist():
+                return None
+            return archive.read(member)
+    except zipfile.BadZipFile as exc:
+        raise ValueError(f"{path!r} is not a model archive: {exc}") from exc
+
+
+class CBDOffPolicyMixin(CBDMixin):
+    """Feeding for replay-buffer algorithms: queue each executed pair in ``_store_transition``."""
+
+    policy: Any
+    _last_obs: Any
+    _last_original_obs: Any
+
+    def _store_transition(
+        self,
+        replay_buffer: Any,
+        buffer_action: np.ndarray,
+        new_obs: Any,
+        reward: np.ndarray,
+        dones: np.ndarray,
+        infos: list[dict[str, Any]],
+    ) -> None:
+        # The observation the action was taken in, before SB3 moves on to ``new_obs``.
+        obs = self._last_obs if self._vec_normalize_env is None else self._last_original_obs
+        if isinstance(self.action_space, spaces.Box):
+            # The buffer holds the action rescaled to [-1, 1]; the env got ``unscale_action`` of
+            # it, and the store's action space is the env's Box.
+            executed = self.policy.unscale_action(buffer_action)
+        else:
+            executed = np.asarray(buffer_action).reshape(-1)
+        self._cbd_queue(obs, executed)
+        super()._store_transition(  # type: ignore[misc]
+            replay_buffer, buffer_action, new_obs, reward, dones, infos
+        )
+
+    def collect_rollouts(self, *args: Any, **kwargs: Any) -> Any:
+        rollout = super().collect_rollouts(*args, **kwargs)  # type: ignore[misc]
+        if self._cbd_pending_count >= FLUSH_EVERY:
+            self._cbd_flush()
+        return rollout

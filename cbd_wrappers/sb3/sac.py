@@ -1,0 +1,159 @@
+"""CBDSAC: SB3's SAC whose actor acts with the belief-preference Gaussian (paper §5.2).
+
+In pre-tanh space, eqs. 15–16:
+
+    μ_b = (1 − β_t) μ_π(s) + β_t μ_k,    σ²_b = (1 − β_t) σ²_π(s) + β_t σ²_k,
+
+with (μ_k, σ²_k) the posterior-predictive Gaussian of the category of s
+(:class:`~cbd_wrappers.BeliefStore`). The blend lives in :meth:`CBDActor.get_action_dist_params`,
+so it governs acting, the critic target (the actor at s'), the actor loss and α's tuning (all
+through ``log b`` with SB3's tanh correction). The prior is a constant: gradients flow through
+μ_π and σ_π only. With ``beta_final=0`` this is exactly SAC.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any, ClassVar
+
+import torch as th
+from stable_baselines3 import SAC
+from stable_baselines3.common.policies import BasePolicy
+from stable_baselines3.common.torch_layers import BaseFeaturesExtractor, NatureCNN
+from stable_baselines3.common.type_aliases import PyTorchObs
+from stable_baselines3.sac.policies import LOG_STD_MAX, LOG_STD_MIN, Actor, SACPolicy
+
+from cbd_wrappers.sb3.common import CBDOffPolicyMixin
+
+PriorFn = Callable[[PyTorchObs, th.device], tuple[th.Tensor, th.Tensor]]
+
+
+class CBDActor(Actor):
+    """SAC's actor with the (μ, σ²) moment blend. ``cbd_beta`` and ``cbd_prior`` are set by CBDSAC.
+
+    ``cbd_prior(obs, device)`` returns the prior ``(mean, var)`` for a batch of observations;
+    without one (a policy loaded on its own), or with β = 0, the actor is SAC's.
+    """
+
+    cbd_beta: float = 0.0
+    cbd_prior: PriorFn | None = None
+
+    def get_action_dist_params(
+        self, obs: PyTorchObs
+    ) -> tuple[th.Tensor, th.Tensor, dict[str, th.Tensor]]:
+        mean, log_std, kwargs = super().get_action_dist_params(obs)
+        beta = self.cbd_beta
+        if beta == 0.0 or self.cbd_prior is None:
+            return mean, log_std, kwargs
+        prior_mean, prior_var = self.cbd_prior(obs, mean.device)
+        prior_mean, prior_var = prior_mean.to(mean.dtype), prior_var.to(mean.dtype)
+        blend_mean = (1.0 - beta) * mean + beta * prior_mean
+        blend_var = (1.0 - beta) * th.exp(2.0 * log_std) + beta * prior_var
+        blend_log_std = th.clamp(0.5 * th.log(blend_var), LOG_STD_MIN, LOG_STD_MAX)
+        return blend_mean, blend_log_std, kwargs
+
+
+class CBDSACPolicy(SACPolicy):
+    """SAC's policy (same networks, same initialisation) with a :class:`CBDActor`."""
+
+    actor: CBDActor
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        if kwargs.get("use_sde", False):
+            raise ValueError(
+                "CBDSAC does not support gSDE (use_sde=True): the belief blend is defined for "
+                "SAC's state-dependent Gaussian"
+            )
+        super().__init__(*args, **kwargs)
+
+    def make_actor(self, features_extractor: BaseFeaturesExtractor | None = None) -> CBDActor:
+        actor_kwargs = self._update_features_extractor(self.actor_kwargs, features_extractor)
+        return CBDActor(**actor_kwargs).to(self.device)
+
+
+class CBDSACCnnPolicy(CBDSACPolicy):
+    """:class:`CBDSACPolicy` with SAC's NatureCNN features extractor (image observations)."""
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        kwargs.setdefault("features_extractor_class", NatureCNN)
+        super().__init__(*args, **kwargs)
+
+
+class CBDSAC(CBDOffPolicyMixin, SAC):
+    """Cognitive Belief-Driven SAC. Takes every :class:`~stable_baselines3.SAC` argument, plus:
+
+    :param n_categories: number of conceptual categories.
+    :param beta_start: β at the start of training.
+    :param beta_final: β after ``beta_fraction`` of training (0 is plain SAC).
+    :param beta_fraction: fraction of ``total_timesteps`` over which β moves to ``beta_final``.
+    :param beta_schedule: ``linear``, ``cosine``, ``exponential`` or ``constant``.
+    :param belief_forgetting: forgetting factor of the Gaussian beliefs, in (0, 1].
+    :param store_kwargs: other :class:`~cbd_wrappers.BeliefStore` arguments.
+
+    The prior is looked up at the category of the state the actor is evaluated in (s for acting
+    and the actor loss, s' for the critic target). gSDE is not supported.
+
+    Example:
+        >>> from cbd_wrappers.sb3 import CBDSAC
+        >>> model = CBDSAC("MlpPolicy", "Pendulum-v1", learning_starts=50, seed=0,
+        ...                policy_kwargs={"net_arch": [16]}, store_kwargs={"warmup": 64})
+        >>> model = model.learn(100)
+        >>> model.belief_store.fitted
+        True
+    """
+
+    policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {
+        "MlpPolicy": CBDSACPolicy,
+        "CnnPolicy": CBDSACCnnPolicy,
+    }
+    policy: CBDSACPolicy
+    actor: CBDActor
+
+    def __init__(
+        self,
+        policy: str | type[CBDSACPolicy],
+        env: Any,
+        *,
+        n_categories: int = 16,
+        beta_start: float = 0.0,
+        beta_final: float = 0.5,
+        beta_fraction: float = 0.5,
+        beta_schedule: str = "linear",
+        belief_forgetting: float = 1.0,
+        store_kwargs: dict[str, Any] | None = None,
+        **kwargs: Any,
+    ) -> None:
+        self._cbd_configure(
+            n_categories,
+            beta_start,
+            beta_final,
+            beta_fraction,
+            beta_schedule,
+            belief_forgetting,
+            store_kwargs,
+        )
+        super().__init__(policy, env, **kwargs)
+
+    def _setup_model(self) -> None:
+        super()._setup_model()
+        if not isinstance(self.policy.actor, CBDActor):
+            raise TypeError(
+                f"CBDSAC needs a policy whose actor is a CBDActor (e.g. CBDSACPolicy), got "
+                f"{type(self.policy).__name__}"
+            )
+        self._cbd_setup()
+
+    def _cbd_attach(self) -> None:
+        super()._cbd_attach()
+        self.policy.actor.cbd_prior = self._cbd_lookup
+        self.policy.actor.cbd_beta = self.cbd_beta
+
+    def _on_step(self) -> None:
+        super()._on_step()
+        # β follows training progress for acting too, not only at gradient steps.
+        self.policy.actor.cbd_beta = self.cbd_beta
+
+    def train(self, gradient_steps: int, batch_size: int = 64) -> None:
+        self.policy.actor.cbd_beta = self.cbd_beta
+        super().train(gradient_steps, batch_size)
+        self._cbd_record(self._cbd_lookup.last_categories)
