@@ -5,10 +5,9 @@ from __future__ import annotations
 import gymnasium as gym
 import numpy as np
 import pytest
+from conftest import state_equal
 from gymnasium.utils.env_checker import check_env
 from gymnasium.vector import AsyncVectorEnv, AutoresetMode, SyncVectorEnv
-
-from conftest import state_equal
 
 from cbd_wrappers import BeliefStore, CBDBeliefVectorWrapper, CBDBeliefWrapper, LinearSchedule
 
