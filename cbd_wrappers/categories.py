@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import numpy as np
@@ -64,8 +65,9 @@ class OnlineKMeans:
         """Scores for inputs ``z`` whose features are ``z @ a + b``: ``(W, c)`` with
         ``argmin(z @ W + c) == assign(z @ a + b)``, one product instead of two."""
         assert self.centroids is not None
-        w = np.ascontiguousarray(a @ self._neg2_ct, dtype=np.float32)
-        return w, (b @ self._neg2_ct + self._c_sq).astype(np.float32)
+        neg2_ct = self._neg2_ct.astype(np.float64)
+        w = np.ascontiguousarray(np.asarray(a, dtype=np.float64) @ neg2_ct)
+        return w, np.asarray(b, dtype=np.float64) @ neg2_ct + self._c_sq
 
     def distance_to(self, features: np.ndarray, categories: np.ndarray) -> np.ndarray:
         """(B,) Euclidean distance of each point to the centroid of its category."""
@@ -226,17 +228,38 @@ class ConceptualCategories:
             return np.zeros(batch_length(obs), dtype=np.int64)
         return self._assign(obs)
 
+    def categorize_one(self, obs: np.ndarray) -> int | None:
+        """Category of one unbatched observation through the fused scores; ``None`` when there is
+        no fused path (not fitted yet, or a non-linear featuriser). Raises ``ValueError`` for a
+        NaN or inf observation: any non-finite input makes some score non-finite, and argmin
+        then lands on a non-finite score, so checking that one score is enough."""
+        fused = self._fused_scores()
+        if fused is None or not self.fitted:
+            return None
+        w, c = fused
+        scores = self.featurizer.pre(obs[None]) @ w
+        scores += c
+        k = int(scores.argmin())
+        if not math.isfinite(scores[0, k]):
+            raise ValueError("observations contain NaN or inf")
+        return k
+
+    def _fused_scores(self) -> tuple[np.ndarray, np.ndarray] | None:
+        if self._fused_at != self.kmeans.n_fits:
+            linear = getattr(self.featurizer, "linear", None)
+            fitted = self.kmeans.centroids is not None
+            self._fused = self.kmeans.fused(*linear()) if linear and fitted else None
+            self._fused_at = self.kmeans.n_fits
+        return self._fused
+
     def _assign(self, obs: Any, features: np.ndarray | None = None) -> np.ndarray:
         # A linear featuriser is folded into the centroid scores (computed once per fit), so the
         # hot path is one matrix product and an argmin. Every assignment after the first fit goes
         # through here, so categorize() and update() always agree.
-        if self._fused_at != self.kmeans.n_fits:
-            linear = getattr(self.featurizer, "linear", None)
-            self._fused = self.kmeans.fused(*linear()) if linear is not None else None
-            self._fused_at = self.kmeans.n_fits
-        if self._fused is None:
+        fused = self._fused_scores()
+        if fused is None:
             return self.kmeans.assign(self.featurize(obs) if features is None else features)
-        w, c = self._fused
+        w, c = fused
         scores = self.featurizer.pre(obs) @ w
         scores += c
         return scores.argmin(axis=1)

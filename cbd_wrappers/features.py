@@ -102,8 +102,8 @@ class RunningNormalizer:
         return (self.pre(obs) - self._mean32) * self._inv_std32
 
     def pre(self, obs: np.ndarray) -> np.ndarray:
-        """The input of the affine part: the flattened float32 batch."""
-        return obs.reshape(len(obs), -1).astype(np.float32, copy=False)
+        """The input of the affine part: the flattened batch (in its own float dtype)."""
+        return obs.reshape(len(obs), -1)
 
     def linear(self) -> tuple[np.ndarray, np.ndarray]:
         """``(A, b)`` with ``self(obs) == self.pre(obs) @ A + b``."""

@@ -100,6 +100,10 @@ class BeliefStore:
             if self._squash:
                 self._inv_scale = 1.0 / self._scale
                 self._unit_tol = 1.0 + 1e-5 * np.maximum(1.0, 1.0 / self._scale)
+                slack = (self._unit_tol - 1.0) * self._scale
+                self._low_tol = (low - slack).tolist()
+                self._high_tol = (high + slack).tolist()
+            self._action_size = int(low.size)
             self.belief = GaussianBelief(
                 self.n_categories, int(low.size), 0.0, prior_var, var_floor, decay
             )
@@ -168,6 +172,18 @@ class BeliefStore:
         """(B, *obs_shape) observations -> (B,) int64 categories. Changes nothing."""
         self.check_observations(obs)
         return self.ccf.categorize(obs)
+
+    def categorize_one(self, obs: Any) -> int:
+        """The category of one unbatched observation: the per-step call of the wrappers.
+
+        Same result and checks as ``categorize(obs[None])[0]``, in a few microseconds.
+        """
+        x = np.asarray(obs)
+        if x.shape == self._obs_shape and x.dtype.kind == "f":
+            k = self.ccf.categorize_one(x)
+            if k is not None:
+                return k
+        return int(self.categorize(x[None])[0])
 
     def observe(self, obs: Any, actions: Any) -> None:
         """Credit a batch of executed (observation, action) pairs to their categories."""
@@ -324,6 +340,25 @@ class BeliefStore:
             raise ValueError(f"actions are outside the bounds of {self.action_space}")
         return unit
 
+    def check_action(self, action: Any) -> None:
+        """Raise ``ValueError`` unless ``action`` (one, unbatched) is valid for the action space.
+
+        The per-step check of the wrappers: small actions are compared as Python numbers, which
+        costs a fraction of the numpy round trip.
+        """
+        if self.discrete:
+            if type(action) is int or isinstance(action, np.integer):
+                if 0 <= int(action) - self._action_start < self._n_choices:
+                    return
+        elif self._squash and self._action_size <= 8:
+            a = np.asarray(action)
+            if a.shape == self._action_shape and a.dtype.kind == "f":
+                values = a.reshape(-1).tolist()
+                # NaN fails every comparison, so it falls through to the full check below.
+                if all(map(_within, values, self._low_tol, self._high_tol)):
+                    return
+        self.check_actions(np.asarray(action)[None], 1)
+
     def _internal(self, checked: np.ndarray) -> np.ndarray:
         """What the belief learns from: indices, or pre-squash (atanh of the unit action)."""
         if self.discrete or not self._squash:
@@ -459,6 +494,10 @@ class BeliefStore:
             raise ValueError(f"corrupt belief file {os.fspath(path)!r}: pending buffers disagree")
         store.frozen = bool(meta["frozen"])
         return store
+
+
+def _within(value: float, low: float, high: float) -> bool:
+    return low <= value <= high
 
 
 def _unprefix(arrays: dict[str, np.ndarray], prefix: str) -> dict[str, np.ndarray]:

@@ -144,7 +144,13 @@ class CBDBeliefWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
             self._rng = _make_rng(seed)
         self._remember(obs)
         info = dict(info)
-        info["cbd"] = self._cbd_info(None, False)
+        info["cbd"] = {
+            "category": self._category,
+            "prior": self.store.prior_of(self._category),
+            "beta": self.beta,
+            "action": None,
+            "blended": False,
+        }
         return obs, info
 
     def step(self, action: Any) -> tuple[Any, SupportsFloat, bool, bool, dict[str, Any]]:
@@ -155,29 +161,26 @@ class CBDBeliefWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
             executed = self.store.sample(np.array([self._category]), self._rng)[0]
             blended = True
         # Validate before the env moves, so a bad action leaves env and store as they were.
-        batch_action = np.asarray(executed)[None]
-        self.store.check_actions(batch_action, 1)
+        self.store.check_action(executed)
         obs, reward, terminated, truncated, info = self.env.step(executed)
         if not self.store.frozen:
-            self._pending.add(self._batch_obs, batch_action)
+            self._pending.add(self._batch_obs, np.array(executed)[None])
             self.num_steps += 1
+            beta = self.beta
         self._remember(obs)
-        info["cbd"] = self._cbd_info(executed, blended)
+        info["cbd"] = {
+            "category": self._category,
+            "prior": self.store.prior_of(self._category),
+            "beta": beta,
+            "action": executed,
+            "blended": blended,
+        }
         return obs, reward, terminated, truncated, info
 
     def _remember(self, obs: Any) -> None:
         self._obs = obs
         self._batch_obs = np.array(obs)[None]  # a copy: envs may reuse their buffers
-        self._category = int(self.store.categorize(self._batch_obs)[0])
-
-    def _cbd_info(self, action: Any, blended: bool) -> dict[str, Any]:
-        return {
-            "category": self._category,
-            "prior": self.store.prior_of(self._category),
-            "beta": self.beta,
-            "action": action,
-            "blended": blended,
-        }
+        self._category = self.store.categorize_one(self._batch_obs[0])
 
 
 class CBDBeliefVectorWrapper(VectorWrapper):

@@ -24,7 +24,7 @@ def fitted_store(action_space, seed=0, n=200, **kw) -> BeliefStore:
     rng = np.random.default_rng(seed)
     obs = rng.normal(size=(n, 3)).astype(np.float32)
     if isinstance(action_space, spaces.Discrete):
-        acts = rng.integers(0, action_space.n, size=n)
+        acts = rng.integers(action_space.start, action_space.start + action_space.n, size=n)
     else:
         acts = rng.uniform(action_space.low, action_space.high, size=(n, *action_space.shape))
     for i in range(0, n, 25):
@@ -255,3 +255,35 @@ def test_load_rejects_a_mismatched_env(tmp_path):
         BeliefStore.load(
             tmp_path / "b.npz", observation_space=gym.make("CartPole-v1").observation_space
         )
+
+
+@pytest.mark.parametrize("space", [spaces.Discrete(3), spaces.Box(-1, 1, (2,))])
+def test_single_observation_fast_path_agrees_with_the_batch_path(space):
+    store = fitted_store(space, n=400)
+    probe = np.random.default_rng(3).normal(scale=3.0, size=(500, 3)).astype(np.float32)
+    fast = [store.categorize_one(x) for x in probe]
+    np.testing.assert_array_equal(fast, store.categorize(probe))
+    for bad in (np.nan, np.inf, -np.inf):
+        x = probe[0].copy()
+        x[1] = bad
+        with pytest.raises(ValueError, match="NaN or inf"):
+            store.categorize_one(x)
+    with pytest.raises(ValueError, match="shape"):
+        store.categorize_one(np.zeros(4, np.float32))
+
+
+def test_single_action_check():
+    store = fitted_store(spaces.Box(np.array([-1.0, 0.0]), np.array([1.0, 5.0])))
+    store.check_action(np.array([0.5, 4.9], np.float32))
+    for bad, message in (
+        (np.array([np.nan, 1.0]), "NaN"),
+        (np.array([0.0, 5.5]), "outside the bounds"),
+        (np.array([0.0, 1.0, 2.0]), "shape"),
+    ):
+        with pytest.raises(ValueError, match=message):
+            store.check_action(bad)
+    discrete = fitted_store(spaces.Discrete(3, start=1))
+    discrete.check_action(3)
+    for bad in (0, 4, np.int64(7), 1.5):
+        with pytest.raises(ValueError):
+            discrete.check_action(bad)
