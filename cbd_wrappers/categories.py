@@ -237,10 +237,10 @@ class ConceptualCategories:
         if fused is None or not self.fitted:
             return None
         w, c = fused
-        scores = self.featurizer.pre(obs[None]) @ w
+        scores = self.featurizer.pre(obs[None])[0] @ w
         scores += c
         k = int(scores.argmin())
-        if not math.isfinite(scores[0, k]):
+        if not math.isfinite(scores[k]):
             raise ValueError("observations contain NaN or inf")
         return k
 

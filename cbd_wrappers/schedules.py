@@ -59,6 +59,9 @@ class ConstantSchedule(Schedule):
     def progress(self, step: float) -> float:
         return 1.0
 
+    def __call__(self, step: float) -> float:
+        return float(self.end)
+
 
 @dataclass(frozen=True)
 class LinearSchedule(Schedule):
@@ -80,6 +83,14 @@ class LinearSchedule(Schedule):
     def progress(self, step: float) -> float:
         return min(step / self.duration, 1.0)
 
+    def __call__(self, step: float) -> float:
+        # Evaluated every env step by the wrappers, so without the base class's indirection.
+        if step < 0:
+            raise ValueError(f"step must be >= 0, got {step}")
+        if step >= self.duration:
+            return float(self.end)
+        return float(self.start + (self.end - self.start) * (step / self.duration))
+
 
 @dataclass(frozen=True)
 class CosineSchedule(LinearSchedule):
@@ -92,6 +103,8 @@ class CosineSchedule(LinearSchedule):
 
     def progress(self, step: float) -> float:
         return 0.5 * (1.0 - math.cos(math.pi * min(step / self.duration, 1.0)))
+
+    __call__ = Schedule.__call__
 
 
 @dataclass(frozen=True)

@@ -100,7 +100,7 @@ class CBDBeliefWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         beta: float | Schedule = 0.0,
         blend_actions: bool = False,
         seed: int | None = None,
-        flush_every: int = 64,
+        flush_every: int = 256,
         **store_kwargs: Any,
     ) -> None:
         gym.utils.RecordConstructorArgs.__init__(
@@ -214,7 +214,7 @@ class CBDBeliefVectorWrapper(VectorWrapper):
         beta: float | Schedule = 0.0,
         blend_actions: bool = False,
         seed: int | None = None,
-        flush_every: int = 64,
+        flush_every: int = 256,
         **store_kwargs: Any,
     ) -> None:
         super().__init__(env)

@@ -44,7 +44,7 @@ def test_single_env_counts_every_executed_action_and_reports_it():
         if term or trunc:
             obs, info = env.reset()
     assert env.num_steps == steps
-    assert env.store.n_observed == steps // 64 * 64  # credited in batches of flush_every
+    assert env.store.n_observed == 0  # credited in batches of flush_every (256)
     env.flush()
     assert env.store.n_observed == steps
 
