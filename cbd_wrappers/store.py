@@ -10,7 +10,7 @@ from __future__ import annotations
 import json
 import os
 import zipfile
-from typing import Any
+from typing import Any, BinaryIO
 
 import numpy as np
 import torch
@@ -415,8 +415,9 @@ class BeliefStore:
             state.update({f"space.{name}.{k}": v for k, v in _space_arrays(space).items()})
         return state
 
-    def save(self, path: str | os.PathLike[str]) -> None:
-        """Write everything to one ``.npz`` (arrays + a JSON header); no pickle."""
+    def save(self, path: str | os.PathLike[str] | BinaryIO) -> None:
+        """Write everything to one ``.npz`` (arrays + a JSON header) at a path or into a binary
+        file object; no pickle."""
         meta = {
             "format": FORMAT,
             "version": FORMAT_VERSION,
@@ -426,13 +427,17 @@ class BeliefStore:
             "observation_space": _space_meta(self.observation_space),
             "action_space": _space_meta(self.action_space),
         }
-        with open(path, "wb") as fh:
-            np.savez_compressed(fh, __meta__=np.array(json.dumps(meta)), **self.state_dict())
+        arrays = {"__meta__": np.array(json.dumps(meta)), **self.state_dict()}
+        if hasattr(path, "write"):
+            np.savez_compressed(path, **arrays)
+        else:
+            with open(path, "wb") as fh:
+                np.savez_compressed(fh, **arrays)
 
     @classmethod
     def load(
         cls,
-        path: str | os.PathLike[str],
+        path: str | os.PathLike[str] | BinaryIO,
         observation_space: spaces.Space[Any] | None = None,
         action_space: spaces.Space[Any] | None = None,
         featurizer: FeaturizerFn | None = None,
@@ -452,14 +457,9 @@ class BeliefStore:
             obs_space = _space_from(meta["observation_space"], arrays, "observation")
             act_space = _space_from(meta["action_space"], arrays, "action")
             config = dict(meta["config"])
-        except (OSError, zipfile.BadZipFile, KeyError, TypeError, json.JSONDecodeError) as exc:
-            raise ValueError(
-                f"corrupt or unreadable belief file {os.fspath(path)!r}: {exc}"
-            ) from exc
-        except ValueError as exc:
-            raise ValueError(
-                f"corrupt or unreadable belief file {os.fspath(path)!r}: {exc}"
-            ) from exc
+        except (OSError, zipfile.BadZipFile, KeyError, TypeError, ValueError) as exc:
+            # json.JSONDecodeError is a ValueError
+            raise ValueError(f"corrupt or unreadable belief file {_name(path)}: {exc}") from exc
         for given, stored, what in (
             (observation_space, obs_space, "observation"),
             (action_space, act_space, "action"),
@@ -489,11 +489,19 @@ class BeliefStore:
             if "pending_actions" in arrays:
                 store._pending_actions = [arrays["pending_actions"]]
         except (KeyError, ValueError, TypeError) as exc:
-            raise ValueError(f"corrupt belief file {os.fspath(path)!r}: {exc}") from exc
+            raise ValueError(f"corrupt belief file {_name(path)}: {exc}") from exc
         if sum(len(a) for a in store._pending_actions) != store.ccf.n_pending:
-            raise ValueError(f"corrupt belief file {os.fspath(path)!r}: pending buffers disagree")
+            raise ValueError(f"corrupt belief file {_name(path)}: pending buffers disagree")
         store.frozen = bool(meta["frozen"])
         return store
+
+
+def _name(path: Any) -> str:
+    """A printable name for a path or a file object."""
+    try:
+        return repr(os.fspath(path))
+    except TypeError:
+        return repr(getattr(path, "name", type(path).__name__))
 
 
 def _within(value: float, low: float, high: float) -> bool:

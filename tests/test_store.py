@@ -287,3 +287,15 @@ def test_single_action_check():
     for bad in (0, 4, np.int64(7), 1.5):
         with pytest.raises(ValueError):
             discrete.check_action(bad)
+
+
+def test_save_load_through_file_objects():
+    import io
+
+    store = fitted_store(spaces.Discrete(3))
+    buffer = io.BytesIO()
+    store.save(buffer)
+    buffer.seek(0)
+    assert state_equal(BeliefStore.load(buffer).state_dict(), store.state_dict())
+    with pytest.raises(ValueError, match="corrupt"):
+        BeliefStore.load(io.BytesIO(b"garbage"))

@@ -1,0 +1,289 @@
+"""Train CBDDQN (``--cbd``) or Stable-Baselines3's DQN (``--no-cbd``) and log like the scripts.
+
+Both variants use rl-baselines3-zoo's tuned CartPole-v1 DQN hyperparameters (the defaults
+below); CBD adds only its own knobs. The run writes ``<output-dir>/<run-name>/metrics.jsonl``
+(``step`` plus ``charts/episodic_return``, ``charts/episodic_length``, ``charts/SPS`` or
+``eval/episodic_return``; the last eval has ``"final": true``), ``config.json``, TensorBoard
+events and, at the very end, a ``DONE`` marker, so the benchmark harness can run it.
+
+Example:
+    python benchmarks/sb3_train.py --env-id CartPole-v1 --total-timesteps 50000 --seed 100 --cbd
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+import time
+from dataclasses import asdict, dataclass
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import torch
+import tyro
+from stable_baselines3 import DQN
+from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.env_util import make_vec_env
+from stable_baselines3.common.evaluation import evaluate_policy
+from stable_baselines3.common.logger import configure
+from stable_baselines3.common.vec_env import VecEnv
+from torch.utils.tensorboard import SummaryWriter
+
+from cbd_wrappers.sb3 import CBDDQN
+
+
+@dataclass
+class Args:
+    exp_name: str = "sb3_dqn"
+    """the name of this experiment"""
+    env_id: str = "CartPole-v1"
+    """the id of the environment"""
+    total_timesteps: int = 50_000
+    """total timesteps of the experiment"""
+    seed: int = 1
+    """seed of the experiment (tune on 100-104, report on 0-4)"""
+    torch_deterministic: bool = True
+    """if toggled, `torch.backends.cudnn.deterministic=True`"""
+    cuda: bool = False
+    """if toggled, train on the GPU when one is available"""
+    track: bool = False
+    """if toggled, track the run with Weights and Biases (needs `wandb`)"""
+    wandb_project_name: str = "cbd-rl"
+    """the wandb project name"""
+    capture_video: bool = False
+    """if toggled, record videos of the final evaluation episodes into `<run>/videos`"""
+    save_model: bool = False
+    """if toggled, write `model.zip` (SB3 archive with the beliefs), `model.pt`, `beliefs.npz`"""
+    output_dir: str = "runs"
+    """the folder the run directory goes in"""
+    run_name: str | None = None
+    """the run directory's name (default: env__exp__variant__seed__time)"""
+    eval_every: int = 5_000
+    """evaluate deterministically every this many steps (0: only at the end)"""
+    eval_episodes: int = 10
+    """episodes per evaluation"""
+    num_envs: int = 1
+    """the number of parallel training environments"""
+
+    # Algorithm: rl-baselines3-zoo's tuned CartPole-v1 DQN
+    learning_rate: float = 2.3e-3
+    """the learning rate of the optimizer"""
+    buffer_size: int = 100_000
+    """the replay memory buffer size"""
+    learning_starts: int = 1_000
+    """timestep to start learning"""
+    batch_size: int = 64
+    """the batch size of samples from the replay memory"""
+    gamma: float = 0.99
+    """the discount factor gamma"""
+    target_update_interval: int = 10
+    """the timesteps it takes to update the target network"""
+    train_freq: int = 256
+    """collect this many steps between training phases"""
+    gradient_steps: int = 128
+    """gradient steps per training phase"""
+    exploration_fraction: float = 0.16
+    """the fraction of `total-timesteps` it takes from start-e to end-e"""
+    exploration_final_eps: float = 0.04
+    """the ending epsilon for exploration"""
+    net_arch: tuple[int, ...] = (256, 256)
+    """hidden layer sizes of the Q-network"""
+
+    # CBD
+    cbd: bool = True
+    """CBDDQN when on; Stable-Baselines3's own DQN when off (`--no-cbd`)"""
+    n_categories: int = 16
+    """number of conceptual categories"""
+    beta_start: float = 0.0
+    """β at the start of training"""
+    beta_final: float = 0.5
+    """β after `beta-fraction` of training"""
+    beta_fraction: float = 0.5
+    """fraction of training over which β moves from start to final"""
+    beta_schedule: str = "linear"
+    """linear, cosine, exponential or constant"""
+    smoothing: str = "softmax"
+    """q over Q⁻(s'): max, softmax, clipped_max, clipped_softmax, bayesian"""
+    temperature: float = 1.0
+    """the smoothing's temperature"""
+    prior_state: str = "next"
+    """P_k at the category of s' (next) or of s (current)"""
+    belief_forgetting: float = 1.0
+    """per-pair forgetting factor of the action counts, in (0, 1]"""
+    belief_warmup: int = 1_000
+    """observations before the first k-means fit"""
+    refit_every: int = 10_000
+    """observations between k-means refits"""
+
+
+def make_env(env_id: str, seed: int, n_envs: int, video_dir: str | None = None) -> VecEnv:
+    """Monitor-wrapped vector env (SB3's `make_vec_env`), seeded."""
+    if video_dir is None:
+        return make_vec_env(env_id, n_envs=n_envs, seed=seed)
+    return make_vec_env(
+        env_id,
+        n_envs=n_envs,
+        seed=seed,
+        env_kwargs={"render_mode": "rgb_array"},
+        wrapper_class=gym.wrappers.RecordVideo,
+        wrapper_kwargs={"video_folder": video_dir, "episode_trigger": lambda _: True},
+    )
+
+
+class MetricsCallback(BaseCallback):
+    """Writes metrics.jsonl + TensorBoard: every finished episode, SPS and periodic evals."""
+
+    def __init__(self, args: Args, run_dir: str, writer: SummaryWriter, eval_env: VecEnv) -> None:
+        super().__init__()
+        self.args, self.writer, self.eval_env = args, writer, eval_env
+        self.metrics = open(os.path.join(run_dir, "metrics.jsonl"), "a", encoding="utf-8")
+        self.next_eval = args.eval_every if args.eval_every > 0 else None
+        self.next_sps = 1_000
+        self.eval_seconds = 0.0
+        self.last_return = float("nan")
+
+    def log(self, key: str, value: float, **extra: Any) -> None:
+        step = int(self.num_timesteps)
+        self.writer.add_scalar(key, value, step)
+        self.metrics.write(json.dumps({"step": step, key: float(value), **extra}) + "\n")
+
+    def sps(self) -> float:
+        # Evaluation time is not training time.
+        elapsed = time.perf_counter() - self.start - self.eval_seconds
+        return self.num_timesteps / max(elapsed, 1e-9)
+
+    def evaluate(self, final: bool = False) -> float:
+        t0 = time.perf_counter()
+        returns, _ = evaluate_policy(
+            self.model,
+            self.eval_env,
+            n_eval_episodes=self.args.eval_episodes,
+            deterministic=True,
+            return_episode_rewards=True,
+        )
+        self.eval_seconds += time.perf_counter() - t0
+        value = float(np.mean(returns))
+        self.log("eval/episodic_return", value, **({"final": True} if final else {}))
+        return value
+
+    def _on_training_start(self) -> None:
+        self.start = time.perf_counter()
+
+    def _on_step(self) -> bool:
+        # Monitor puts `episode` in the info of every env whose episode ended this step.
+        for info in self.locals["infos"]:
+            episode = info.get("episode")
+            if episode is not None:
+                self.last_return = float(episode["r"])
+                self.log("charts/episodic_return", episode["r"])
+                self.log("charts/episodic_length", episode["l"])
+        if self.num_timesteps >= self.next_sps:
+            self.next_sps += 1_000
+            self.log("charts/SPS", self.sps())
+        if self.next_eval is not None and self.num_timesteps >= self.next_eval:
+            self.next_eval += self.args.eval_every
+            self.evaluate()
+        return True
+
+    def close(self) -> None:
+        self.log("charts/SPS", self.sps())
+        self.metrics.flush()
+        self.metrics.close()
+
+
+def build_model(args: Args, env: VecEnv, device: str) -> DQN:
+    dqn_kwargs: dict[str, Any] = dict(
+        learning_rate=args.learning_rate,
+        buffer_size=args.buffer_size,
+        learning_starts=args.learning_starts,
+        batch_size=args.batch_size,
+        gamma=args.gamma,
+        target_update_interval=args.target_update_interval,
+        train_freq=args.train_freq,
+        gradient_steps=args.gradient_steps,
+        exploration_fraction=args.exploration_fraction,
+        exploration_final_eps=args.exploration_final_eps,
+        policy_kwargs={"net_arch": list(args.net_arch)},
+        seed=args.seed,
+        device=device,
+        verbose=0,
+    )
+    if not args.cbd:
+        return DQN("MlpPolicy", env, **dqn_kwargs)
+    return CBDDQN(
+        "MlpPolicy",
+        env,
+        n_categories=args.n_categories,
+        beta_start=args.beta_start,
+        beta_final=args.beta_final,
+        beta_fraction=args.beta_fraction,
+        beta_schedule=args.beta_schedule,
+        smoothing=args.smoothing,
+        temperature=args.temperature,
+        prior_state=args.prior_state,
+        belief_forgetting=args.belief_forgetting,
+        store_kwargs={"warmup": args.belief_warmup, "refit_every": args.refit_every},
+        **dqn_kwargs,
+    )
+
+
+def main(args: Args) -> dict[str, Any]:
+    variant = "cbddqn" if args.cbd else "dqn"
+    run_name = args.run_name or (
+        f"{args.env_id}__{args.exp_name}__{variant}__{args.seed}__{int(time.time())}"
+    )
+    run_dir = os.path.join(args.output_dir, run_name)
+    os.makedirs(run_dir, exist_ok=True)
+    with open(os.path.join(run_dir, "config.json"), "w", encoding="utf-8") as fh:
+        json.dump({**asdict(args), "variant": variant, "run_name": run_name}, fh, indent=2)
+    if args.track:
+        import wandb  # optional dependency
+
+        wandb.init(
+            project=args.wandb_project_name,
+            sync_tensorboard=True,
+            config=vars(args),
+            name=run_name,
+            save_code=True,
+        )
+
+    torch.backends.cudnn.deterministic = args.torch_deterministic
+    device = "cuda" if args.cuda and torch.cuda.is_available() else "cpu"
+    env = make_env(args.env_id, args.seed, args.num_envs)
+    # Evaluation gets its own seeds, so it never shares episodes with training.
+    eval_env = make_env(args.env_id, args.seed + 10_000, 1)
+    model = build_model(args, env, device)
+    # SB3's own keys (train/loss, cbd/*, rollout/*) go to TensorBoard beside ours.
+    model.set_logger(configure(os.path.join(run_dir, "sb3"), ["tensorboard"]))
+    writer = SummaryWriter(run_dir)
+    writer.add_text("hyperparameters", json.dumps(asdict(args)))
+    callback = MetricsCallback(args, run_dir, writer, eval_env)
+    model.learn(args.total_timesteps, callback=callback, progress_bar=sys.stdout.isatty())
+
+    if args.capture_video:
+        eval_env.close()
+        callback.eval_env = make_env(
+            args.env_id, args.seed + 10_000, 1, video_dir=os.path.join(run_dir, "videos")
+        )
+    final = callback.evaluate(final=True)
+    sps = callback.sps()
+    callback.close()
+    if args.save_model:
+        model.save(os.path.join(run_dir, "model.zip"))
+        torch.save(model.policy.state_dict(), os.path.join(run_dir, "model.pt"))
+        if isinstance(model, CBDDQN):
+            model.belief_store.save(os.path.join(run_dir, "beliefs.npz"))
+    writer.close()
+    env.close()
+    callback.eval_env.close()
+    with open(os.path.join(run_dir, "DONE"), "w", encoding="utf-8") as fh:
+        fh.write("done\n")
+    if not sys.stdout.isatty():
+        print(f"{run_name}: final eval return {final:.1f}, {sps:.0f} steps/s")
+    return {"run_dir": run_dir, "final_eval": final, "sps": sps}
+
+
+if __name__ == "__main__":
+    main(tyro.cli(Args))
