@@ -209,6 +209,7 @@ class ConceptualCategories:
         self._ring_full = False
         self._since_refit = 0
         self._fused: tuple[np.ndarray, np.ndarray] | None = None
+        self._linear: tuple[np.ndarray, np.ndarray] | None = None
         self._fused_at = -1
 
     @property
@@ -248,21 +249,34 @@ class ConceptualCategories:
         if self._fused_at != self.kmeans.n_fits:
             linear = getattr(self.featurizer, "linear", None)
             fitted = self.kmeans.centroids is not None
-            self._fused = self.kmeans.fused(*linear()) if linear and fitted else None
+            self._linear = linear() if linear and fitted else None
+            self._fused = self.kmeans.fused(*self._linear) if self._linear else None
             self._fused_at = self.kmeans.n_fits
         return self._fused
 
-    def _assign(self, obs: Any, features: np.ndarray | None = None) -> np.ndarray:
+    def _assign(self, obs: Any) -> np.ndarray:
+        return self._featurize_and_assign(obs, need_features=False)[1]
+
+    def _featurize_and_assign(
+        self, obs: Any, need_features: bool = True
+    ) -> tuple[np.ndarray | None, np.ndarray]:
         # A linear featuriser is folded into the centroid scores (computed once per fit), so the
         # hot path is one matrix product and an argmin. Every assignment after the first fit goes
-        # through here, so categorize() and update() always agree.
+        # through here, so categorize() and update() always agree; the featuriser's input (e.g.
+        # the pooled frames) is computed once and serves both the features and the scores.
         fused = self._fused_scores()
         if fused is None:
-            return self.kmeans.assign(self.featurize(obs) if features is None else features)
+            features = self.featurize(obs)
+            return features, self.kmeans.assign(features)
+        z = self.featurizer.pre(obs)
         w, c = fused
-        scores = self.featurizer.pre(obs) @ w
+        scores = z @ w
         scores += c
-        return scores.argmin(axis=1)
+        features = None
+        if need_features:
+            a, b = self._linear
+            features = np.ascontiguousarray(z @ a + b, dtype=np.float32)
+        return features, scores.argmin(axis=1)
 
     def update(self, obs: Any) -> np.ndarray:
         """Learn from a batch; return the categories of the observations credited by this call.
@@ -282,9 +296,9 @@ class ConceptualCategories:
             if self.n_pending < self.warmup:
                 return np.zeros(0, dtype=np.int64)
             return self._first_fit(stateless)
-        features = self.featurize(obs)
+        features, k = self._featurize_and_assign(obs)
+        assert features is not None
         self.n_seen += n
-        k = self._assign(obs, features)
         self._credit(features, k)
         self._since_refit += n
         if self._since_refit >= self.refit_every:
@@ -301,7 +315,7 @@ class ConceptualCategories:
         features = held if stateless else self.featurize(held)
         self._pending = []
         self.kmeans.fit(features)
-        k = self._assign(held, features) if not stateless else self.kmeans.assign(features)
+        k = self.kmeans.assign(features) if stateless else self._assign(held)
         self._credit(features, k)
         return k
 
