@@ -170,10 +170,12 @@ class GaussianBelief:
             self.sum_sq[k] += a[0] * a[0]
         else:
             w = _decay_weights(len(categories), self.decay)
-            wa = a * w[:, None]
-            np.add.at(self.n, categories, w)
-            np.add.at(self.sum, categories, wa)
-            np.add.at(self.sum_sq, categories, wa * a)
+            # A weighted one-hot product: far cheaper than np.add.at for batches of pairs.
+            onehot = np.zeros((len(categories), self.n_categories))
+            onehot[np.arange(len(categories)), categories] = w
+            self.n += onehot.sum(axis=0)
+            self.sum += onehot.T @ a
+            self.sum_sq += onehot.T @ (a * a)
         self._table = None
 
     def within_variance(self) -> np.ndarray:

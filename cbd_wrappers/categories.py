@@ -8,7 +8,7 @@ from typing import Any
 import numpy as np
 from sklearn.cluster import MiniBatchKMeans
 
-from cbd_wrappers.features import batch_length
+from cbd_wrappers.features import RunningNormalizer, batch_length
 
 _REFIT_SAMPLE = 2_048
 
@@ -210,6 +210,7 @@ class ConceptualCategories:
         self._since_refit = 0
         self._fused: tuple[np.ndarray, np.ndarray] | None = None
         self._linear: tuple[np.ndarray, np.ndarray] | None = None
+        self._flat_input = False
         self._fused_at = -1
 
     @property
@@ -238,7 +239,8 @@ class ConceptualCategories:
         if fused is None or not self.fitted:
             return None
         w, c = fused
-        scores = self.featurizer.pre(obs[None])[0] @ w
+        z = obs if obs.ndim == 1 and self._flat_input else self.featurizer.pre(obs[None])[0]
+        scores = z @ w
         scores += c
         k = int(scores.argmin())
         if not math.isfinite(scores[k]):
@@ -250,6 +252,8 @@ class ConceptualCategories:
             linear = getattr(self.featurizer, "linear", None)
             fitted = self.kmeans.centroids is not None
             self._linear = linear() if linear and fitted else None
+            # A normaliser's input is the observation itself: skip the reshapes on the hot path.
+            self._flat_input = isinstance(self.featurizer, RunningNormalizer)
             self._fused = self.kmeans.fused(*self._linear) if self._linear else None
             self._fused_at = self.kmeans.n_fits
         return self._fused

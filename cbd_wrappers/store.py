@@ -8,6 +8,7 @@ and never uses pickle.
 from __future__ import annotations
 
 import json
+import operator
 import os
 import zipfile
 from typing import Any, BinaryIO
@@ -207,6 +208,9 @@ class BeliefStore:
         """The prior of one category (a copy): (A,) probabilities or ``(mean, var)``, each (D,)."""
         if not 0 <= int(category) < self.n_categories:
             raise ValueError(f"category must be in [0, {self.n_categories}), got {category}")
+        return self._prior_row(int(category))
+
+    def _prior_row(self, category: int) -> Any:
         table = self.belief.table()
         if isinstance(table, tuple):
             return table[0][category].copy(), table[1][category].copy()
@@ -355,7 +359,9 @@ class BeliefStore:
             if a.shape == self._action_shape and a.dtype.kind == "f":
                 values = a.reshape(-1).tolist()
                 # NaN fails every comparison, so it falls through to the full check below.
-                if all(map(_within, values, self._low_tol, self._high_tol)):
+                if all(map(operator.le, self._low_tol, values)) and all(
+                    map(operator.le, values, self._high_tol)
+                ):
                     return
         self.check_actions(np.asarray(action)[None], 1)
 
@@ -502,10 +508,6 @@ def _name(path: Any) -> str:
         return repr(os.fspath(path))
     except TypeError:
         return repr(getattr(path, "name", type(path).__name__))
-
-
-def _within(value: float, low: float, high: float) -> bool:
-    return low <= value <= high
 
 
 def _unprefix(arrays: dict[str, np.ndarray], prefix: str) -> dict[str, np.ndarray]:

@@ -29,28 +29,46 @@ class _PendingPairs:
     ``flush_every`` pairs, which is harmless for learning; :meth:`flush` credits them now.
     """
 
-    def __init__(self, store: BeliefStore, flush_every: int) -> None:
+    def __init__(self, store: BeliefStore, flush_every: int, batched: bool) -> None:
         if int(flush_every) < 1:
             raise ValueError(f"flush_every must be >= 1, got {flush_every}")
         self.store = store
         self.flush_every = int(flush_every)
-        self._obs: list[np.ndarray] = []
-        self._actions: list[np.ndarray] = []
+        self.batched = batched  # rows of batches (vector envs) or single pairs
+        self._obs: list[Any] = []
+        self._actions: list[Any] = []
+        self._obs_rows: np.ndarray | None = None  # single pairs go into preallocated rows
+        self._action_rows: np.ndarray | None = None
         self._n = 0
 
-    def add(self, obs: np.ndarray, actions: np.ndarray) -> None:
-        """Add a batch of rows (already validated)."""
-        self._obs.append(obs)
-        self._actions.append(actions)
-        self._n += len(actions)
+    def add(self, obs: Any, actions: Any) -> None:
+        """Add one pair, or a batch of rows when ``batched`` (already validated)."""
+        if self.batched:
+            self._obs.append(obs)
+            self._actions.append(actions)
+            self._n += len(actions)
+        else:
+            if self._obs_rows is None:
+                obs, action = np.asarray(obs), np.asarray(actions)
+                self._obs_rows = np.empty((self.flush_every, *obs.shape), obs.dtype)
+                self._action_rows = np.empty((self.flush_every, *action.shape), action.dtype)
+            assert self._action_rows is not None
+            self._obs_rows[self._n] = obs
+            self._action_rows[self._n] = actions
+            self._n += 1
         if self._n >= self.flush_every:
             self.flush()
 
     def flush(self) -> None:
         if not self._n:
             return
+        n, self._n = self._n, 0
+        if not self.batched:
+            assert self._obs_rows is not None and self._action_rows is not None
+            self.store.observe(self._obs_rows[:n], self._action_rows[:n])
+            return
         obs, actions = self._obs, self._actions
-        self._obs, self._actions, self._n = [], [], 0
+        self._obs, self._actions = [], []
         if len(obs) == 1:
             self.store.observe(obs[0], actions[0])
         else:
@@ -122,7 +140,7 @@ class CBDBeliefWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         self._rng = _make_rng(seed)
         self._obs: Any = None
         self._category = 0
-        self._pending = _PendingPairs(self.store, flush_every)
+        self._pending = _PendingPairs(self.store, flush_every, batched=False)
 
     @property
     def beta(self) -> float:
@@ -156,21 +174,23 @@ class CBDBeliefWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
     def step(self, action: Any) -> tuple[Any, SupportsFloat, bool, bool, dict[str, Any]]:
         if self._obs is None:
             raise gym.error.ResetNeeded("call reset() before step()")
-        beta, blended, executed = self.beta, False, action
-        if self.blend_actions and beta > 0.0 and self._rng.random() < beta:
-            executed = self.store.sample(np.array([self._category]), self._rng)[0]
-            blended = True
+        blended, executed = False, action
+        if self.blend_actions:
+            beta = self.beta
+            if beta > 0.0 and self._rng.random() < beta:
+                executed = self.store.sample(np.array([self._category]), self._rng)[0]
+                blended = True
         # Validate before the env moves, so a bad action leaves env and store as they were.
         self.store.check_action(executed)
         obs, reward, terminated, truncated, info = self.env.step(executed)
         if not self.store.frozen:
-            self._pending.add(self._batch_obs, np.array(executed)[None])
+            self._pending.add(self._obs, executed)
             self.num_steps += 1
-            beta = self.beta
+        beta = self.beta
         self._remember(obs)
         info["cbd"] = {
             "category": self._category,
-            "prior": self.store.prior_of(self._category),
+            "prior": self.store._prior_row(self._category),
             "beta": beta,
             "action": executed,
             "blended": blended,
@@ -178,9 +198,8 @@ class CBDBeliefWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         return obs, reward, terminated, truncated, info
 
     def _remember(self, obs: Any) -> None:
-        self._obs = obs
-        self._batch_obs = np.array(obs)[None]  # a copy: envs may reuse their buffers
-        self._category = self.store.categorize_one(self._batch_obs[0])
+        self._obs = obs  # copied into the pending rows, so an env reusing its buffer is fine
+        self._category = self.store.categorize_one(obs)
 
 
 class CBDBeliefVectorWrapper(VectorWrapper):
@@ -230,7 +249,7 @@ class CBDBeliefVectorWrapper(VectorWrapper):
         )
         self.num_steps = 0
         self._rng = _make_rng(seed)
-        self._pending = _PendingPairs(self.store, flush_every)
+        self._pending = _PendingPairs(self.store, flush_every, batched=True)
         self._obs: np.ndarray | None = None
         self._categories = np.zeros(self.num_envs, dtype=np.int64)
         self._resetting = np.zeros(self.num_envs, dtype=bool)
