@@ -1,0 +1,177 @@
+"""Benchmark suites, declared as data: environments with budgets, variants, seeds.
+
+A variant is a script plus the flags that make it that variant. Every variant of a suite shares
+every other hyperparameter (the script's defaults plus ``Suite.common_args``); the only
+per-environment setting is the budget. To add a suite, append a :class:`Suite` to ``SUITES``.
+
+Example:
+    >>> suite = SUITES["classic"]
+    >>> [v.name for v in suite.variants]
+    ['CBDQ', 'DQN', 'Double DQN', 'Dueling DQN']
+    >>> len(suite.runs())
+    60
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+DQN_SCRIPT = "cleanrl_cbd/cbd_dqn.py"
+SB3_SCRIPT = "benchmarks/sb3_train.py"
+
+
+@dataclass(frozen=True)
+class Variant:
+    """One algorithm: a script and the flags that select it."""
+
+    name: str
+    script: str
+    args: tuple[str, ...] = ()
+
+    @property
+    def slug(self) -> str:
+        """File-system name of the variant."""
+        return self.name.lower().replace(" ", "-")
+
+
+@dataclass(frozen=True)
+class EnvSpec:
+    """An environment and its budget in environment steps."""
+
+    env_id: str
+    total_timesteps: int
+
+    @property
+    def slug(self) -> str:
+        return self.env_id.replace("/", "-")
+
+
+@dataclass(frozen=True)
+class Run:
+    """One (variant, env, seed) cell of a suite."""
+
+    suite: str
+    variant: Variant
+    env: EnvSpec
+    seed: int
+    common_args: tuple[str, ...] = ()
+
+    @property
+    def rel_dir(self) -> str:
+        """Run directory relative to the runs root: ``<suite>/<env>/<variant>/seed<k>``."""
+        return f"{self.suite}/{self.env.slug}/{self.variant.slug}/seed{self.seed}"
+
+    def command(self, python: str, run_dir_parent: str) -> list[str]:
+        """The script's command line; the run lands in ``run_dir_parent/seed<k>``."""
+        return [
+            python,
+            self.variant.script,
+            "--env-id",
+            self.env.env_id,
+            "--total-timesteps",
+            str(self.env.total_timesteps),
+            "--seed",
+            str(self.seed),
+            "--output-dir",
+            run_dir_parent,
+            "--run-name",
+            f"seed{self.seed}",
+            *self.common_args,
+            *self.variant.args,
+        ]
+
+
+@dataclass(frozen=True)
+class Suite:
+    """Variants × envs × seeds. ``cbd`` names the variant compared with every other one."""
+
+    name: str
+    envs: tuple[EnvSpec, ...]
+    variants: tuple[Variant, ...]
+    seeds: tuple[int, ...]
+    cbd: str
+    common_args: tuple[str, ...] = ()
+    description: str = ""
+    results_dir: str = field(default="")
+
+    def __post_init__(self) -> None:
+        names = [v.name for v in self.variants]
+        if self.cbd not in names:
+            raise ValueError(f"suite {self.name}: cbd variant {self.cbd!r} not in {names}")
+        if len(set(names)) != len(names):
+            raise ValueError(f"suite {self.name}: duplicate variant names {names}")
+
+    @property
+    def baselines(self) -> tuple[str, ...]:
+        return tuple(v.name for v in self.variants if v.name != self.cbd)
+
+    def variant(self, name: str) -> Variant:
+        return next(v for v in self.variants if v.name == name)
+
+    def runs(self) -> list[Run]:
+        """Every run, env by env in declaration order, then seed by seed, every variant of a
+        seed together, so an interrupted suite leaves complete comparisons behind."""
+        return [
+            Run(self.name, v, e, s, self.common_args)
+            for e in self.envs
+            for s in self.seeds
+            for v in self.variants
+        ]
+
+
+DQN_VARIANTS = (
+    Variant("CBDQ", DQN_SCRIPT, ("--cbd",)),
+    Variant("DQN", DQN_SCRIPT, ("--no-cbd",)),
+    Variant("Double DQN", DQN_SCRIPT, ("--no-cbd", "--double")),
+    Variant("Dueling DQN", DQN_SCRIPT, ("--no-cbd", "--dueling")),
+)
+CLASSIC_ENVS = (
+    EnvSpec("CartPole-v1", 100_000),
+    EnvSpec("Acrobot-v1", 100_000),
+    EnvSpec("LunarLander-v3", 300_000),
+)
+
+SUITES: dict[str, Suite] = {
+    "classic": Suite(
+        name="classic",
+        envs=CLASSIC_ENVS,
+        variants=DQN_VARIANTS,
+        seeds=(0, 1, 2, 3, 4),
+        cbd="CBDQ",
+        common_args=("--save-model",),
+        description="CBDQ against DQN, Double DQN and Dueling DQN on classic control and Box2D "
+        "(the script's defaults; only the budget differs between environments).",
+        results_dir="benchmarks/results/classic",
+    ),
+    # The same cells on the tuning seeds: every knob was chosen on these, never on 0-4.
+    "classic-tune": Suite(
+        name="classic-tune",
+        envs=CLASSIC_ENVS[:2],
+        variants=DQN_VARIANTS[:2],
+        seeds=(100, 101, 102, 103, 104),
+        cbd="CBDQ",
+        description="Tuning runs (seeds 100-104) for the classic suite's defaults.",
+        results_dir="benchmarks/results/classic-tune",
+    ),
+    "sb3-cartpole": Suite(
+        name="sb3-cartpole",
+        envs=(EnvSpec("CartPole-v1", 50_000),),
+        variants=(
+            Variant("SB3 CBDDQN", SB3_SCRIPT, ("--cbd",)),
+            Variant("SB3 DQN", SB3_SCRIPT, ("--no-cbd",)),
+        ),
+        seeds=(0, 1, 2, 3, 4),
+        cbd="SB3 CBDDQN",
+        common_args=("--save-model",),
+        description="CBDDQN (cbd_wrappers.sb3) against Stable-Baselines3's DQN on CartPole-v1, "
+        "both with rl-baselines3-zoo's tuned CartPole DQN hyperparameters; 50k steps.",
+        results_dir="benchmarks/results/sb3-cartpole",
+    ),
+}
+
+
+def get_suite(name: str) -> Suite:
+    try:
+        return SUITES[name]
+    except KeyError:
+        raise KeyError(f"unknown suite {name!r}; choose one of {sorted(SUITES)}") from None
