@@ -18,6 +18,8 @@ from dataclasses import dataclass, field
 
 DQN_SCRIPT = "cleanrl_cbd/cbd_dqn.py"
 SB3_SCRIPT = "benchmarks/sb3_train.py"
+SAC_SCRIPT = "cleanrl_cbd/cbd_sac_continuous.py"
+PPO_SCRIPT = "cleanrl_cbd/cbd_ppo_atari.py"
 
 
 @dataclass(frozen=True)
@@ -166,6 +168,49 @@ SUITES: dict[str, Suite] = {
         description="CBDDQN (cbd_wrappers.sb3) against Stable-Baselines3's DQN on CartPole-v1, "
         "both with rl-baselines3-zoo's tuned CartPole DQN hyperparameters; 50k steps.",
         results_dir="benchmarks/results/sb3-cartpole",
+    ),
+    # Declared, not yet run: about 90 minutes each on 2 cores with --jobs 2 and nothing else
+    # running (SAC: ~130 gradient updates/s for the machine; PPO: ~200 agent steps/s per job).
+    "mujoco": Suite(
+        name="mujoco",
+        envs=(
+            EnvSpec("InvertedPendulum-v5", 30_000),
+            EnvSpec("Hopper-v5", 50_000),
+            EnvSpec("HalfCheetah-v5", 50_000),
+        ),
+        variants=(
+            Variant("CBDSAC", SAC_SCRIPT, ("--cbd",)),
+            Variant("SAC", SAC_SCRIPT, ("--no-cbd",)),
+        ),
+        seeds=(0, 1, 2),
+        cbd="CBDSAC",
+        common_args=("--eval-every", "10000", "--eval-episodes", "10", "--save-model"),
+        description="CBDSAC against SAC on MuJoCo v5 at reduced budgets (the paper uses 1M).",
+        results_dir="benchmarks/results/mujoco",
+    ),
+    "atari": Suite(
+        name="atari",
+        envs=(EnvSpec("ALE/Breakout-v5", 150_000), EnvSpec("ALE/Alien-v5", 150_000)),
+        variants=(
+            Variant("CBDPPO", PPO_SCRIPT, ("--cbd",)),
+            Variant("PPO", PPO_SCRIPT, ("--no-cbd",)),
+        ),
+        seeds=(0, 1, 2),
+        cbd="CBDPPO",
+        common_args=(
+            "--threads",
+            "1",
+            "--eval-every",
+            "50000",
+            "--eval-episodes",
+            "4",
+            "--eval-max-steps",
+            "4500",
+            "--save-model",
+        ),
+        description="CBDPPO against PPO on two of the paper's games at 150k agent steps "
+        "(600k frames; the paper uses 10M steps).",
+        results_dir="benchmarks/results/atari",
     ),
 }
 

@@ -756,6 +756,8 @@ def main(args: Args) -> dict[str, Any]:
     if eval_envs is not None:
         eval_envs.close()
     logger.close()
+    # The benchmark harness treats a run as finished only once this marker exists.
+    (run_dir / "DONE").write_text(json.dumps({"global_step": global_step}) + "\n", "utf-8")
     return {
         "run_dir": str(run_dir),
         "global_step": global_step,

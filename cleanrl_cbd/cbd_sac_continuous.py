@@ -660,6 +660,9 @@ def main(args: Args) -> dict[str, Any]:
     envs.close()
     eval_env.close()
     logger.close()
+    # The benchmark harness treats a run as finished only once this marker exists.
+    with open(os.path.join(run_dir, "DONE"), "w", encoding="utf-8") as fh:
+        fh.write(json.dumps({"global_step": global_step, "charts/SPS": final_sps}) + "\n")
     if args.track:
         import wandb
 

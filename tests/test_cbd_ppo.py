@@ -182,6 +182,7 @@ def test_tiny_breakout_run_does_two_updates(tmp_path: Path) -> None:
     final = params(out["agent"])
     assert any(not torch.equal(initial[k], final[k]) for k in initial)
     config = json.loads((Path(out["run_dir"]) / "config.json").read_text())
+    assert (Path(out["run_dir"]) / "DONE").exists()  # the harness's end-of-run marker
     assert config["variant"] == "cbdppo" and config["batch_size"] == 32
     assert out["store"].n_observed == 64
 

@@ -207,6 +207,7 @@ def test_tiny_run_crosses_learning_starts_and_trains(tmp_path: Path, env_id: str
     assert not torch.equal(init["fc1.weight"], trained["fc1.weight"])
     torch.testing.assert_close(init["action_scale"], trained["action_scale"])
     config = json.loads((Path(result["run_dir"]) / "config.json").read_text())
+    assert (Path(result["run_dir"]) / "DONE").exists()  # the harness's end-of-run marker
     assert config["env_id"] == env_id and config["variant"] == "cbdsac"
 
 
