@@ -145,7 +145,20 @@ SUITES: dict[str, Suite] = {
         "(the script's defaults; only the budget differs between environments).",
         results_dir="benchmarks/results/classic",
     ),
-    # The same cells on the tuning seeds: every knob was chosen on these, never on 0-4.
+    # Throughput only: CBDQ and DQN with the same settings, run one at a time (--jobs 1) so
+    # that neither slows the other.
+    "classic-sps": Suite(
+        name="classic-sps",
+        envs=(EnvSpec("CartPole-v1", 30_000), EnvSpec("LunarLander-v3", 30_000)),
+        variants=DQN_VARIANTS[:2],
+        seeds=(0, 1, 2),
+        cbd="CBDQ",
+        common_args=("--eval-every=0", "--eval-episodes=1"),
+        description="Throughput of CBDQ against DQN (same settings), runs one at a time.",
+        results_dir="benchmarks/results/classic/sps",
+    ),
+    # CBDQ and DQN on the tuning seeds 100-104, for tuning the CBD knobs (never on 0-4).
+    # Not run yet: the classic report uses the untuned CBD defaults.
     "classic-tune": Suite(
         name="classic-tune",
         envs=CLASSIC_ENVS[:2],

@@ -1,0 +1,1 @@
+"""Benchmark suites, the runner and the report (see benchmarks/suites.py, run.py, report.py)."""

@@ -1,0 +1,565 @@
+"""Report a benchmark suite: final and area-under-curve eval returns, IQM with stratified-bootstrap
+CIs, probability of improvement, learning curves, belief heatmaps, SPS.
+
+It reads ``<runs-dir>/<suite>/<env>/<variant>/seed<k>/metrics.jsonl`` for whatever suite and
+scripts produced them, and writes into ``--out``: ``REPORT.md``, ``runs.csv`` (one row per run),
+``curves_<env>.png`` and ``beliefs_<env>.png``.
+
+Statistics: ``rliable.metrics`` for the IQM and the probability of improvement; the 95% CIs are
+percentile intervals of a stratified bootstrap (runs resampled with replacement within each
+environment), computed here with numpy because ``rliable.library`` does not import with the
+installed ``arch``/``pandas``.
+
+Example:
+    python -m benchmarks.report --suite classic --out benchmarks/results/classic
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import math
+import os
+import platform
+import subprocess
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from benchmarks.suites import Suite, get_suite
+
+EVAL_KEY = "eval/episodic_return"
+SPS_KEY = "charts/SPS"
+
+
+@dataclass
+class RunResult:
+    """What the report needs from one run's ``metrics.jsonl``."""
+
+    env_id: str
+    variant: str
+    seed: int
+    run_dir: str
+    eval_steps: np.ndarray
+    eval_returns: np.ndarray
+    sps: float
+    done: bool
+    command: list[str] = field(default_factory=list)
+
+    @property
+    def final(self) -> float:
+        return float(self.eval_returns[-1]) if len(self.eval_returns) else math.nan
+
+    def auc(self, budget: int) -> float:
+        """Mean eval return over training: the trapezoidal area under the eval curve / budget.
+
+        The curve starts at the first evaluation; it is held flat back to step 0.
+        """
+        if not len(self.eval_returns):
+            return math.nan
+        steps = np.concatenate([[0.0], self.eval_steps.astype(float)])
+        returns = np.concatenate([[self.eval_returns[0]], self.eval_returns])
+        area = np.sum(np.diff(steps) * (returns[1:] + returns[:-1]) / 2.0)
+        return float(area / max(steps[-1], 1.0))
+
+
+def read_metrics(path: str) -> list[dict[str, Any]]:
+    """The JSON records of a ``metrics.jsonl``; a torn last line (a killed run) is ignored."""
+    records = []
+    with open(path, encoding="utf-8") as fh:
+        for line in fh:
+            line = line.strip()
+            if not line:
+                continue
+            try:
+                records.append(json.loads(line))
+            except json.JSONDecodeError:
+                continue
+    return records
+
+
+def load_run(run_dir: str, env_id: str, variant: str, seed: int) -> RunResult | None:
+    path = os.path.join(run_dir, "metrics.jsonl")
+    if not os.path.exists(path):
+        return None
+    records = read_metrics(path)
+    evals = [(r["step"], r[EVAL_KEY]) for r in records if EVAL_KEY in r]
+    sps = [r[SPS_KEY] for r in records if SPS_KEY in r]
+    command: list[str] = []
+    cmd_path = os.path.join(run_dir, "command.json")
+    if os.path.exists(cmd_path):
+        with open(cmd_path, encoding="utf-8") as fh:
+            command = list(json.load(fh).get("command", []))
+    return RunResult(
+        env_id=env_id,
+        variant=variant,
+        seed=seed,
+        run_dir=run_dir,
+        eval_steps=np.array([s for s, _ in evals], dtype=np.int64),
+        eval_returns=np.array([v for _, v in evals], dtype=np.float64),
+        sps=float(sps[-1]) if sps else math.nan,
+        done=os.path.exists(os.path.join(run_dir, "DONE")) or any(r.get("final") for r in records),
+        command=command,
+    )
+
+
+def collect(suite: Suite, runs_dir: str) -> list[RunResult]:
+    """Every finished run of the suite found under ``runs_dir``."""
+    results = []
+    for run in suite.runs():
+        result = load_run(
+            os.path.join(runs_dir, run.rel_dir), run.env.env_id, run.variant.name, run.seed
+        )
+        if result is not None and result.done:
+            results.append(result)
+    return results
+
+
+# ---------------------------------------------------------------------------- statistics
+def iqm(scores: np.ndarray) -> float:
+    """Interquartile mean over all entries of a (runs, tasks) array (rliable's definition)."""
+    from rliable import metrics
+
+    return float(metrics.aggregate_iqm(scores))
+
+
+def probability_of_improvement(x: np.ndarray, y: np.ndarray) -> float:
+    """P(X > Y) averaged over tasks (rliable); x and y are (runs, tasks)."""
+    from rliable import metrics
+
+    return float(metrics.probability_of_improvement(x, y))
+
+
+def stratified_bootstrap_ci(
+    statistic: Callable[..., float],
+    *score_arrays: np.ndarray,
+    reps: int = 2000,
+    confidence: float = 0.95,
+    seed: int = 0,
+) -> tuple[float, float]:
+    """Percentile CI of ``statistic(*arrays)``, resampling runs within each task (column).
+
+    Each array is (runs, tasks); arrays are resampled independently, like rliable's
+    ``StratifiedBootstrap`` (and ``StratifiedIndependentBootstrap`` for pairs).
+    """
+    rng = np.random.default_rng(seed)
+    values = np.empty(reps)
+    for i in range(reps):
+        resampled = []
+        for scores in score_arrays:
+            n_runs, n_tasks = scores.shape
+            idx = rng.integers(0, n_runs, size=(n_runs, n_tasks))
+            resampled.append(np.take_along_axis(scores, idx, axis=0))
+        values[i] = statistic(*resampled)
+    alpha = (1.0 - confidence) / 2.0
+    low, high = np.quantile(values, [alpha, 1.0 - alpha])
+    return float(low), float(high)
+
+
+def score_matrix(results: list[RunResult], variant: str, envs: list[str], key: str, budgets):
+    """(runs, tasks) matrix of a metric for one variant; runs are matched by seed order."""
+    columns = []
+    for env in envs:
+        rows = sorted(
+            (r for r in results if r.variant == variant and r.env_id == env), key=lambda r: r.seed
+        )
+        if key == "final":
+            columns.append([r.final for r in rows])
+        else:
+            columns.append([r.auc(budgets[env]) for r in rows])
+    n = min((len(c) for c in columns), default=0)
+    if n == 0:
+        return np.zeros((0, len(envs)))
+    return np.array([c[:n] for c in columns], dtype=np.float64).T
+
+
+def normalized(results: list[RunResult], envs: list[str], key: str, budgets) -> dict[str, Any]:
+    """Min-max normalise each env's scores over all runs of all variants (for aggregates)."""
+    lo, hi = {}, {}
+    for env in envs:
+        vals = [
+            r.final if key == "final" else r.auc(budgets[env]) for r in results if r.env_id == env
+        ]
+        lo[env], hi[env] = (min(vals), max(vals)) if vals else (0.0, 1.0)
+    return {"lo": lo, "hi": hi}
+
+
+# ---------------------------------------------------------------------------- plots
+def plot_curves(results: list[RunResult], suite: Suite, env_id: str, path: str) -> bool:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6, 4))
+    drawn = False
+    for variant in suite.variants:
+        runs = [r for r in results if r.variant == variant.name and r.env_id == env_id]
+        if not runs:
+            continue
+        steps = runs[0].eval_steps
+        n = min(len(r.eval_returns) for r in runs)
+        curves = np.array([r.eval_returns[:n] for r in runs])
+        mean = curves.mean(axis=0)
+        # 95% bootstrap band of the mean over seeds, at each eval point.
+        rng = np.random.default_rng(0)
+        boot = curves[rng.integers(0, len(curves), size=(1000, len(curves)))].mean(axis=1)
+        low, high = np.quantile(boot, [0.025, 0.975], axis=0)
+        ax.plot(steps[:n], mean, label=f"{variant.name} (n={len(runs)})")
+        ax.fill_between(steps[:n], low, high, alpha=0.2)
+        drawn = True
+    if not drawn:
+        plt.close(fig)
+        return False
+    ax.set_xlabel("environment steps")
+    ax.set_ylabel("eval return (greedy)")
+    ax.set_title(f"{env_id}: mean and 95% CI over seeds")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return True
+
+
+def plot_beliefs(beliefs_path: str, title: str, path: str) -> bool:
+    """Per-category action preferences P_k(a) of a saved store, as a heatmap."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from cbd_wrappers import BeliefStore
+
+    store = BeliefStore.load(beliefs_path)
+    rows = store.summary()
+    if "probs" not in rows[0]:
+        return False
+    used = [r for r in rows if r["count"] > 0]
+    if not used:
+        return False
+    probs = np.array([r["probs"] for r in used])
+    fig, ax = plt.subplots(figsize=(max(4.5, 1.5 + 0.8 * probs.shape[1]), 1.2 + 0.3 * len(used)))
+    im = ax.imshow(probs, aspect="auto", cmap="viridis", vmin=0.0, vmax=1.0)
+    ax.set_xticks(range(probs.shape[1]))
+    ax.set_xlabel("action")
+    ax.set_yticks(range(len(used)))
+    ax.set_yticklabels([f"k={r['category']} (n={r['count']})" for r in used], fontsize=7)
+    ax.set_title(title, fontsize=9)
+    fig.colorbar(im, ax=ax, label="P_k(a)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return True
+
+
+# ---------------------------------------------------------------------------- report
+def machine_description() -> str:
+    model = platform.processor() or "unknown CPU"
+    try:
+        out = subprocess.run(["lscpu"], capture_output=True, text=True, check=False).stdout
+        for line in out.splitlines():
+            if line.startswith("Model name:"):
+                model = line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return f"{os.cpu_count()} CPU cores ({model}), CPU-only torch"
+
+
+def fmt(x: float, digits: int = 1) -> str:
+    return "n/a" if x is None or not math.isfinite(x) else f"{x:.{digits}f}"
+
+
+def write_csv(results: list[RunResult], suite: Suite, path: str) -> None:
+    budgets = {e.env_id: e.total_timesteps for e in suite.envs}
+    with open(path, "w", newline="", encoding="utf-8") as fh:
+        writer = csv.writer(fh)
+        writer.writerow(
+            [
+                "env",
+                "variant",
+                "seed",
+                "budget",
+                "final_eval_return",
+                "auc_eval_return",
+                "sps",
+                "n_evals",
+                "run_dir",
+            ]
+        )
+        for r in sorted(results, key=lambda r: (r.env_id, r.variant, r.seed)):
+            writer.writerow(
+                [
+                    r.env_id,
+                    r.variant,
+                    r.seed,
+                    budgets[r.env_id],
+                    f"{r.final:.3f}",
+                    f"{r.auc(budgets[r.env_id]):.3f}",
+                    f"{r.sps:.0f}",
+                    len(r.eval_returns),
+                    os.path.relpath(r.run_dir),
+                ]
+            )
+
+
+def build_report(
+    suite: Suite,
+    runs_dir: str,
+    out_dir: str,
+    reps: int = 2000,
+    commands: tuple[str, ...] = (),
+    notes: str = "",
+) -> dict[str, Any]:
+    """Write REPORT.md, runs.csv and the PNGs; return the numbers in a dict."""
+    os.makedirs(out_dir, exist_ok=True)
+    results = collect(suite, runs_dir)
+    budgets = {e.env_id: e.total_timesteps for e in suite.envs}
+    envs = [e.env_id for e in suite.envs if any(r.env_id == e.env_id for r in results)]
+    write_csv(results, suite, os.path.join(out_dir, "runs.csv"))
+
+    table: dict[str, dict[str, dict[str, Any]]] = {}
+    for env in envs:
+        table[env] = {}
+        for variant in suite.variants:
+            rows = [r for r in results if r.env_id == env and r.variant == variant.name]
+            if not rows:
+                continue
+            entry: dict[str, Any] = {"n": len(rows)}
+            for key in ("final", "auc"):
+                scores = score_matrix(results, variant.name, [env], key, budgets)
+                entry[key] = iqm(scores)
+                entry[f"{key}_ci"] = stratified_bootstrap_ci(iqm, scores, reps=reps)
+            entry["sps"] = float(np.median([r.sps for r in rows]))
+            table[env][variant.name] = entry
+
+    poi: dict[str, dict[str, Any]] = {}
+    for baseline in suite.baselines:
+        for key in ("final", "auc"):
+            per_env = {}
+            for env in envs:
+                x = score_matrix(results, suite.cbd, [env], key, budgets)
+                y = score_matrix(results, baseline, [env], key, budgets)
+                if len(x) and len(y):
+                    per_env[env] = (
+                        probability_of_improvement(x, y),
+                        stratified_bootstrap_ci(probability_of_improvement, x, y, reps=reps),
+                    )
+            poi.setdefault(baseline, {})[key] = per_env
+
+    # The baseline the CBD variant differs from only by its CBD flags is the first one. The
+    # runner starts a seed's variants side by side, so the CBD and baseline runs of one seed
+    # share the machine's load: the median of the per-seed ratios is the robust figure on a
+    # shared machine; the ratio of the medians is reported beside it.
+    sps_ratio: dict[str, float] = {}
+    sps_ratio_of_medians: dict[str, float] = {}
+    for env in envs:
+        cbd = table[env].get(suite.cbd, {}).get("sps")
+        base = [b for b in suite.baselines if b in table[env]]
+        if cbd and base:
+            sps_ratio_of_medians[env] = cbd / table[env][base[0]]["sps"]
+            by_seed = {r.seed: r.sps for r in results if r.env_id == env and r.variant == base[0]}
+            paired = [
+                r.sps / by_seed[r.seed]
+                for r in results
+                if r.env_id == env and r.variant == suite.cbd and r.seed in by_seed
+            ]
+            sps_ratio[env] = float(np.median(paired))
+
+    figures = {}
+    for env in envs:
+        slug = env.replace("/", "-")
+        if plot_curves(results, suite, env, os.path.join(out_dir, f"curves_{slug}.png")):
+            figures.setdefault(env, []).append(f"curves_{slug}.png")
+        cbd_runs = sorted(
+            (r for r in results if r.env_id == env and r.variant == suite.cbd), key=lambda r: r.seed
+        )
+        for r in cbd_runs:
+            beliefs = os.path.join(r.run_dir, "beliefs.npz")
+            if os.path.exists(beliefs):
+                title = f"{env}, {suite.cbd} seed {r.seed}\nP_k(a) per category, end of training"
+                if plot_beliefs(beliefs, title, os.path.join(out_dir, f"beliefs_{slug}.png")):
+                    figures.setdefault(env, []).append(f"beliefs_{slug}.png")
+                break
+
+    lines = _markdown(
+        suite,
+        results,
+        envs,
+        budgets,
+        table,
+        poi,
+        (sps_ratio, sps_ratio_of_medians),
+        figures,
+        commands,
+        notes,
+        reps,
+    )
+    with open(os.path.join(out_dir, "REPORT.md"), "w", encoding="utf-8") as fh:
+        fh.write("\n".join(lines) + "\n")
+    return {
+        "table": table,
+        "poi": poi,
+        "sps_ratio": sps_ratio,
+        "sps_ratio_of_medians": sps_ratio_of_medians,
+        "n_runs": len(results),
+        "figures": figures,
+    }
+
+
+def _markdown(
+    suite, results, envs, budgets, table, poi, sps_ratio, figures, commands, notes, reps
+) -> list[str]:
+    seeds = sorted({r.seed for r in results})
+    expected = len(suite.runs())
+    lines = [
+        f"# Benchmark report: `{suite.name}` suite",
+        "",
+        suite.description,
+        "",
+        f"- Runs: {len(results)} finished of {expected} declared "
+        f"({len(suite.variants)} variants × {len(suite.envs)} envs × {len(suite.seeds)} seeds).",
+        f"- Seeds: {', '.join(map(str, seeds))}.",
+        "- Budgets: "
+        + ", ".join(f"{e.env_id} {e.total_timesteps:,} steps" for e in suite.envs)
+        + ".",
+        f"- Machine: {machine_description()}.",
+        "- Score: `eval/episodic_return`, the mean greedy return over the script's eval episodes "
+        "on separate eval envs. *Final* is the last evaluation (at the budget); *AUC* is the "
+        "area under the eval curve divided by the budget (the mean return over training).",
+        f"- Statistics: IQM over seeds with 95% stratified-bootstrap CIs ({reps} resamples); "
+        f"P(improvement) is the probability that a random {suite.cbd} run beats a random "
+        "baseline run (rliable), with its bootstrap CI.",
+        "",
+    ]
+    if commands:
+        lines += ["## Commands", "", "```"] + list(commands) + ["```", ""]
+    for key, title in (("final", "Final eval return"), ("auc", "Area under the eval curve")):
+        lines += [f"## {title} (IQM [95% CI])", ""]
+        header = "| Variant | " + " | ".join(envs) + " |"
+        lines += [header, "|---" * (len(envs) + 1) + "|"]
+        for variant in suite.variants:
+            cells = []
+            for env in envs:
+                e = table[env].get(variant.name)
+                cells.append(
+                    "–"
+                    if e is None
+                    else f"{fmt(e[key])} [{fmt(e[key + '_ci'][0])}, {fmt(e[key + '_ci'][1])}]"
+                    f" (n={e['n']})"
+                )
+            lines.append(f"| {variant.name} | " + " | ".join(cells) + " |")
+        lines.append("")
+    lines += [
+        f"## Probability that {suite.cbd} improves on each baseline",
+        "",
+        "| Baseline | Score | " + " | ".join(envs) + " |",
+        "|---|---" + "|---" * len(envs) + "|",
+    ]
+    for baseline, per_key in poi.items():
+        for key, per_env in per_key.items():
+            cells = []
+            for env in envs:
+                if env in per_env:
+                    p, (lo, hi) = per_env[env]
+                    cells.append(f"{p:.2f} [{lo:.2f}, {hi:.2f}]")
+                else:
+                    cells.append("–")
+            lines.append(f"| {baseline} | {key} | " + " | ".join(cells) + " |")
+    lines += [
+        "",
+        "P > 0.5 favours the CBD variant; a CI that contains 0.5 is no evidence either way.",
+        "",
+    ]
+    lines += [
+        "## Throughput (median SPS over runs, eval time excluded)",
+        "",
+        "| Variant | " + " | ".join(envs) + " |",
+        "|---" * (len(envs) + 1) + "|",
+    ]
+    for variant in suite.variants:
+        cells = [fmt(table[env].get(variant.name, {}).get("sps", math.nan), 0) for env in envs]
+        lines.append(f"| {variant.name} | " + " | ".join(cells) + " |")
+    sps_ratio, sps_ratio_of_medians = sps_ratio
+    if sps_ratio:
+        base = suite.baselines[0]
+        lines += [
+            "",
+            f"{suite.cbd}/{base} SPS ratio (same settings, same suite run; the median over seeds "
+            "of the ratio between the two runs of one seed, which the runner starts together): "
+            + ", ".join(f"{env} {ratio:.2f}" for env, ratio in sps_ratio.items())
+            + ". Ratio of the median SPS: "
+            + ", ".join(f"{env} {ratio:.2f}" for env, ratio in sps_ratio_of_medians.items())
+            + ".",
+        ]
+    lines.append("")
+    if figures:
+        lines += ["## Figures", ""]
+        for env, files in figures.items():
+            for f in files:
+                lines.append(f"![{env} {f}]({f})")
+            lines.append("")
+    verdict = _verdict(suite, envs, table)
+    lines += ["## Verdict", ""] + verdict + [""]
+    if notes:
+        lines += [notes, ""]
+    lines += ["Raw per-run numbers: [runs.csv](runs.csv)."]
+    return lines
+
+
+def _verdict(suite: Suite, envs: list[str], table) -> list[str]:
+    out = []
+    for env in envs:
+        cbd = table[env].get(suite.cbd)
+        if cbd is None:
+            continue
+        others = {b: table[env][b] for b in suite.baselines if b in table[env]}
+        if not others:
+            continue
+        best_name, best = max(others.items(), key=lambda kv: kv[1]["final"])
+        if cbd["final"] > best["final"] and cbd["final_ci"][0] > best["final_ci"][1]:
+            word = "beats every baseline (CIs do not overlap)"
+        elif cbd["final"] > best["final"]:
+            word = "has the highest final IQM, but the CIs overlap"
+        elif cbd["final"] == best["final"]:
+            word = "ties the best baseline"
+        else:
+            word = f"loses to {best_name}"
+        out.append(
+            f"- {env}: {suite.cbd} {word}: final IQM {fmt(cbd['final'])} vs "
+            f"{best_name} {fmt(best['final'])}; AUC {fmt(cbd['auc'])} vs "
+            f"{fmt(best['auc'])}."
+        )
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--suite", required=True)
+    parser.add_argument("--runs-dir", default="benchmarks/runs")
+    parser.add_argument("--out", default=None, help="output dir (default: the suite's)")
+    parser.add_argument("--reps", type=int, default=2000, help="bootstrap resamples")
+    parser.add_argument(
+        "--command",
+        action="append",
+        default=[],
+        help="a command to quote in the report (repeatable)",
+    )
+    parser.add_argument("--notes", default="", help="a markdown file appended to the report")
+    args = parser.parse_args(argv)
+    suite = get_suite(args.suite)
+    out = args.out or suite.results_dir or os.path.join("benchmarks/results", suite.name)
+    notes = ""
+    if args.notes:
+        with open(args.notes, encoding="utf-8") as fh:
+            notes = fh.read()
+    summary = build_report(suite, args.runs_dir, out, args.reps, tuple(args.command), notes)
+    print(f"{summary['n_runs']} runs -> {os.path.join(out, 'REPORT.md')}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

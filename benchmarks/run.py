@@ -1,0 +1,180 @@
+"""Run a benchmark suite: variants × envs × seeds, each a subprocess of its script.
+
+Runs land in ``<runs-dir>/<suite>/<env>/<variant>/seed<k>/`` (metrics.jsonl, config.json,
+TensorBoard events, stdout.log, command.json). A run with a ``DONE`` marker is skipped, so an
+interrupted suite resumes where it stopped; a half-finished run is started again from scratch.
+
+Example:
+    python -m benchmarks.run --suite classic --jobs 2            # local process pool
+    python -m benchmarks.run --suite classic --dry-run           # print the commands only
+    python -m benchmarks.run --suite classic --backend ray       # pip install "cbd-rl[ray]"
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import subprocess
+import sys
+import time
+from concurrent.futures import ThreadPoolExecutor, as_completed
+from dataclasses import dataclass
+from typing import Any
+
+from benchmarks.suites import SUITES, Run, get_suite
+
+REPO_ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+
+@dataclass(frozen=True)
+class Job:
+    """A run resolved to a directory and a command line."""
+
+    run: Run
+    run_dir: str
+    command: tuple[str, ...]
+
+
+def is_done(run_dir: str) -> bool:
+    """A run is finished when its script wrote the ``DONE`` marker (after the final eval)."""
+    return os.path.exists(os.path.join(run_dir, "DONE"))
+
+
+def plan(
+    suite_name: str,
+    runs_dir: str,
+    python: str = sys.executable,
+    extra: tuple[str, ...] = (),
+    envs: tuple[str, ...] = (),
+    variants: tuple[str, ...] = (),
+    seeds: tuple[int, ...] = (),
+) -> list[Job]:
+    """The suite's jobs, optionally filtered by env id, variant name or seed."""
+    suite = get_suite(suite_name)
+    jobs = []
+    for run in suite.runs():
+        if envs and run.env.env_id not in envs:
+            continue
+        if variants and run.variant.name not in variants:
+            continue
+        if seeds and run.seed not in seeds:
+            continue
+        # Absolute, because the scripts run with the repository root as working directory.
+        run_dir = os.path.abspath(os.path.join(runs_dir, run.rel_dir))
+        command = (*run.command(python, os.path.dirname(run_dir)), *extra)
+        jobs.append(Job(run, run_dir, command))
+    return jobs
+
+
+def run_job(job: Job, cwd: str = REPO_ROOT) -> dict[str, Any]:
+    """Run one job to completion (restarting a partial one); return its status."""
+    if is_done(job.run_dir):
+        return {"run": job.run.rel_dir, "status": "skipped", "seconds": 0.0}
+    if os.path.exists(job.run_dir):
+        shutil.rmtree(job.run_dir)  # a partial run: its metrics would be appended to
+    os.makedirs(job.run_dir)
+    with open(os.path.join(job.run_dir, "command.json"), "w", encoding="utf-8") as fh:
+        json.dump({"command": list(job.command), "cwd": cwd}, fh)
+    env = dict(os.environ, OMP_NUM_THREADS="1", MKL_NUM_THREADS="1")
+    start = time.time()
+    with open(os.path.join(job.run_dir, "stdout.log"), "w", encoding="utf-8") as log:
+        proc = subprocess.run(
+            list(job.command), cwd=cwd, stdout=log, stderr=subprocess.STDOUT, env=env
+        )
+    seconds = time.time() - start
+    status = (
+        "ok" if proc.returncode == 0 and is_done(job.run_dir) else f"failed ({proc.returncode})"
+    )
+    return {"run": job.run.rel_dir, "status": status, "seconds": round(seconds, 1)}
+
+
+def run_local(jobs: list[Job], n_jobs: int) -> list[dict[str, Any]]:
+    """A pool of ``n_jobs`` worker threads, each waiting on one subprocess at a time."""
+    results = []
+    with ThreadPoolExecutor(max_workers=n_jobs) as pool:
+        futures = [pool.submit(run_job, job) for job in jobs]
+        for i, future in enumerate(as_completed(futures), 1):
+            result = future.result()
+            results.append(result)
+            print(
+                f"[{i}/{len(jobs)}] {result['status']:>10} {result['seconds']:>7.1f}s "
+                f"{result['run']}",
+                flush=True,
+            )
+    return results
+
+
+def run_ray(jobs: list[Job], address: str | None) -> list[dict[str, Any]]:
+    """One Ray task per job (1 CPU each); the runs directory must be shared by all nodes."""
+    try:
+        import ray
+    except ImportError as exc:
+        raise SystemExit(
+            "--backend ray needs Ray: pip install 'cbd-rl[ray]' (or use the default local pool)"
+        ) from exc
+    ray.init(address=address)
+    remote = ray.remote(num_cpus=1)(run_job)
+    refs = [remote.remote(job) for job in jobs]
+    results = []
+    for i, result in enumerate(ray.get(refs), 1):
+        results.append(result)
+        print(
+            f"[{i}/{len(jobs)}] {result['status']:>10} {result['seconds']:>7.1f}s {result['run']}",
+            flush=True,
+        )
+    return results
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--suite", required=True, choices=sorted(SUITES))
+    parser.add_argument("--runs-dir", default="benchmarks/runs", help="root of the run dirs")
+    parser.add_argument("--jobs", type=int, default=2, help="parallel runs (local backend)")
+    parser.add_argument("--backend", choices=("local", "ray"), default="local")
+    parser.add_argument("--ray-address", default=None, help="ray.init(address=...)")
+    parser.add_argument("--env", action="append", default=[], help="only this env id")
+    parser.add_argument("--variant", action="append", default=[], help="only this variant")
+    parser.add_argument("--seed", action="append", type=int, default=[], help="only this seed")
+    parser.add_argument(
+        "--extra",
+        action="append",
+        default=[],
+        help="extra flag appended to every command, e.g. --extra=--eval-every=20000",
+    )
+    parser.add_argument("--dry-run", action="store_true", help="print the commands and exit")
+    args = parser.parse_args(argv)
+    if args.jobs < 1:
+        parser.error("--jobs must be >= 1")
+
+    jobs = plan(
+        args.suite,
+        args.runs_dir,
+        extra=tuple(args.extra),
+        envs=tuple(args.env),
+        variants=tuple(args.variant),
+        seeds=tuple(args.seed),
+    )
+    if not jobs:
+        parser.error("the filters select no runs")
+    todo = [job for job in jobs if not is_done(job.run_dir)]
+    print(f"suite {args.suite}: {len(jobs)} runs, {len(jobs) - len(todo)} already done")
+    if args.dry_run:
+        for job in todo:
+            print(" ".join(job.command))
+        return 0
+    start = time.time()
+    if args.backend == "ray":
+        results = run_ray(todo, args.ray_address)
+    else:
+        results = run_local(todo, args.jobs)
+    failed = [r for r in results if r["status"] not in ("ok", "skipped")]
+    print(f"finished in {time.time() - start:.0f}s; {len(failed)} failed")
+    for r in failed:
+        print(f"  FAILED {r['run']}: see {os.path.join(args.runs_dir, r['run'], 'stdout.log')}")
+    return 1 if failed else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

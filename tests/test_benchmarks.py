@@ -1,0 +1,231 @@
+"""Benchmark harness: suite declarations, the restartable runner, and the report on fake runs."""
+
+from __future__ import annotations
+
+import csv
+import importlib.util
+import json
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+from benchmarks import report, run, suites
+from benchmarks.suites import EnvSpec, Suite, Variant
+from cbd_wrappers import BeliefStore
+
+
+def test_classic_suite_is_declared_as_data() -> None:
+    suite = suites.SUITES["classic"]
+    assert [e.env_id for e in suite.envs] == ["CartPole-v1", "Acrobot-v1", "LunarLander-v3"]
+    assert [e.total_timesteps for e in suite.envs] == [100_000, 100_000, 300_000]
+    assert suite.seeds == (0, 1, 2, 3, 4)
+    assert suite.baselines == ("DQN", "Double DQN", "Dueling DQN")
+    runs = suite.runs()
+    assert len(runs) == 60 and len({r.rel_dir for r in runs}) == 60
+    assert [r.variant.name for r in runs[:4]] == ["CBDQ", "DQN", "Double DQN", "Dueling DQN"]
+    cmd = runs[-1].command("python", "/x")
+    assert cmd[:2] == ["python", "cleanrl_cbd/cbd_dqn.py"]
+    assert cmd[cmd.index("--total-timesteps") + 1] == "300000"
+    # Only the variant flags differ between the variants of one cell.
+    cells = [r for r in runs if r.env.env_id == "CartPole-v1" and r.seed == 0]
+    commands = [r.command("python", "/x") for r in cells]
+    commons = [c[: -len(r.variant.args)] for c, r in zip(commands, cells, strict=True)]
+    assert all(c == commons[0] for c in commons)
+    assert all(tuple(s.seeds) >= (100,) for n, s in suites.SUITES.items() if "tune" in n)
+
+
+def test_suite_validation() -> None:
+    with pytest.raises(ValueError, match="cbd variant"):
+        Suite("x", (EnvSpec("CartPole-v1", 10),), (Variant("A", "s.py"),), (0,), cbd="B")
+    with pytest.raises(KeyError, match="unknown suite"):
+        suites.get_suite("nope")
+
+
+TINY = (
+    "--learning-starts=100",
+    "--train-frequency=50",
+    "--gradient-steps=5",
+    "--batch-size=16",
+    "--buffer-size=500",
+    "--hidden-sizes",
+    "16",
+    "16",
+    "--n-categories=3",
+    "--cbd-warmup=50",
+    "--eval-every=0",
+    "--eval-episodes=1",
+    "--no-progress",
+)
+
+
+@pytest.fixture
+def tiny_suite(monkeypatch: pytest.MonkeyPatch) -> Suite:
+    suite = Suite(
+        name="tiny",
+        envs=(EnvSpec("CartPole-v1", 300),),
+        variants=(
+            Variant("CBDQ", suites.DQN_SCRIPT, ("--cbd", "--beta-final=0.3")),
+            Variant("DQN", suites.DQN_SCRIPT, ("--no-cbd",)),
+        ),
+        seeds=(0, 1),
+        cbd="CBDQ",
+        common_args=(*TINY, "--save-model"),
+    )
+    monkeypatch.setitem(suites.SUITES, "tiny", suite)
+    return suite
+
+
+def test_runner_runs_and_resumes(tmp_path: Path, tiny_suite: Suite) -> None:
+    runs_dir = tmp_path / "runs"
+    assert run.main(["--suite", "tiny", "--runs-dir", str(runs_dir), "--jobs", "2"]) == 0
+    dirs = [runs_dir / r.rel_dir for r in tiny_suite.runs()]
+    assert all((d / "DONE").exists() and (d / "metrics.jsonl").exists() for d in dirs)
+    assert (dirs[0] / "beliefs.npz").exists() and json.loads((dirs[0] / "command.json").read_text())
+    # A finished run is skipped; a partial one (no DONE) is run again from scratch.
+    stamp = (dirs[0] / "DONE").stat().st_mtime_ns
+    (dirs[1] / "DONE").unlink()
+    with open(dirs[1] / "metrics.jsonl", "a", encoding="utf-8") as fh:
+        fh.write('{"step": 1, "torn')
+    assert run.main(["--suite", "tiny", "--runs-dir", str(runs_dir), "--jobs", "1"]) == 0
+    assert (dirs[0] / "DONE").stat().st_mtime_ns == stamp
+    assert (dirs[1] / "DONE").exists()
+    assert all(json.loads(line) for line in (dirs[1] / "metrics.jsonl").read_text().splitlines())
+    # The report reads the real runs.
+    out = report.build_report(tiny_suite, str(runs_dir), str(tmp_path / "out"), reps=50)
+    assert out["n_runs"] == 4 and "CartPole-v1" in out["sps_ratio"]
+
+
+def test_runner_filters_dry_run_and_failures(
+    tmp_path: Path, tiny_suite: Suite, capsys: pytest.CaptureFixture[str]
+) -> None:
+    assert run.main(["--suite", "tiny", "--runs-dir", str(tmp_path), "--dry-run"]) == 0
+    assert capsys.readouterr().out.count("cbd_dqn.py") == 4
+    jobs = run.plan("tiny", str(tmp_path), variants=("DQN",), seeds=(1,))
+    assert len(jobs) == 1 and "--no-cbd" in jobs[0].command
+    with pytest.raises(SystemExit):
+        run.main(["--suite", "tiny", "--runs-dir", str(tmp_path), "--seed", "99"])
+    bad = ("--beta-final=7",)
+    assert (
+        run.main(
+            [
+                "--suite",
+                "tiny",
+                "--runs-dir",
+                str(tmp_path),
+                "--variant",
+                "CBDQ",
+                "--seed",
+                "0",
+                *[f"--extra={x}" for x in bad],
+            ]
+        )
+        == 1
+    )
+    assert "beta-final" in (tmp_path / "tiny/CartPole-v1/cbdq/seed0/stdout.log").read_text()
+
+
+@pytest.mark.skipif(importlib.util.find_spec("ray") is not None, reason="ray is installed")
+def test_ray_backend_missing_is_a_clear_error(tmp_path: Path, tiny_suite: Suite) -> None:
+    with pytest.raises(SystemExit, match="pip install"):
+        run.main(["--suite", "tiny", "--runs-dir", str(tmp_path), "--backend", "ray"])
+
+
+def write_fake_run(run_dir: Path, evals: list[float], sps: float, every: int = 100) -> None:
+    run_dir.mkdir(parents=True)
+    lines = [{"step": 5, "charts/episodic_return": 1.0}]
+    for i, value in enumerate(evals, 1):
+        lines.append({"step": i * every, "eval/episodic_return": value, "charts/SPS": sps})
+    lines[-1]["final"] = True
+    (run_dir / "metrics.jsonl").write_text("\n".join(json.dumps(x) for x in lines) + "\n")
+    (run_dir / "DONE").write_text("{}\n")
+
+
+def test_report_on_fake_results(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    suite = Suite(
+        name="fake",
+        envs=(EnvSpec("CartPole-v1", 300), EnvSpec("Acrobot-v1", 300)),
+        variants=(Variant("CBD", "a.py"), Variant("Base", "a.py", ("--no-cbd",))),
+        seeds=(0, 1, 2, 3, 4),
+        cbd="CBD",
+        description="fake",
+    )
+    monkeypatch.setitem(suites.SUITES, "fake", suite)
+    runs_dir = tmp_path / "runs"
+    finals = {"CBD": [10.0, 20.0, 30.0, 40.0, 1000.0], "Base": [1.0, 2.0, 3.0, 4.0, 5.0]}
+    for r in suite.runs():
+        final = finals[r.variant.name][r.seed]
+        sps = 900.0 if r.variant.name == "CBD" else 1000.0
+        write_fake_run(runs_dir / r.rel_dir, [final / 2, final / 2, final], sps)
+    # A run without DONE is not counted.
+    (runs_dir / "fake/Acrobot-v1/base/seed4/DONE").unlink()
+    (runs_dir / "fake/Acrobot-v1/base/seed4/metrics.jsonl").write_text(
+        '{"step": 100, "eval/episodic_return": 3.0}\n'
+    )
+    env = gym.make("CartPole-v1")
+    store = BeliefStore(env.observation_space, env.action_space, n_categories=3, warmup=20)
+    obs = np.random.default_rng(0).normal(size=(40, 4)).astype(np.float32)
+    store.observe(obs, (obs[:, 0] > 0).astype(np.int64))
+    store.save(runs_dir / "fake/CartPole-v1/cbd/seed0/beliefs.npz")
+
+    out_dir = tmp_path / "out"
+    summary = report.build_report(
+        suite,
+        str(runs_dir),
+        str(out_dir),
+        reps=200,
+        commands=("python -m benchmarks.run --suite fake",),
+    )
+    cart = summary["table"]["CartPole-v1"]
+    assert cart["CBD"]["final"] == pytest.approx(30.0)  # IQM of 5: mean of the middle three
+    assert cart["Base"]["final"] == pytest.approx(3.0)
+    lo, hi = cart["CBD"]["final_ci"]
+    assert lo <= 30.0 <= hi
+    # AUC: curve held at the first eval back to 0, trapezoids, divided by the last step.
+    assert cart["Base"]["auc"] == pytest.approx(3.0 * (50 + 50 + 75) / 300)
+    p, (plo, phi) = summary["poi"]["Base"]["final"]["CartPole-v1"]
+    assert p == pytest.approx(1.0) and plo <= p <= phi
+    assert summary["table"]["Acrobot-v1"]["Base"]["n"] == 4
+    assert summary["sps_ratio"]["CartPole-v1"] == pytest.approx(0.9)
+
+    text = (out_dir / "REPORT.md").read_text()
+    for needle in (
+        "IQM",
+        "30.0",
+        "Seeds: 0, 1, 2, 3, 4",
+        "python -m benchmarks.run --suite fake",
+        "CPU cores",
+        "Verdict",
+        "beats every baseline",
+        "0.90",
+    ):
+        assert needle in text, needle
+    with open(out_dir / "runs.csv", encoding="utf-8") as fh:
+        rows = list(csv.DictReader(fh))
+    assert len(rows) == 19 and {"final_eval_return", "auc_eval_return", "sps"} <= set(rows[0])
+    for name in ("curves_CartPole-v1.png", "curves_Acrobot-v1.png", "beliefs_CartPole-v1.png"):
+        assert (out_dir / name).stat().st_size > 1000
+
+
+def test_report_says_when_cbd_loses(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    suite = Suite(
+        "lose",
+        (EnvSpec("CartPole-v1", 100),),
+        (Variant("CBD", "a.py"), Variant("Base", "a.py")),
+        (0, 1, 2),
+        cbd="CBD",
+    )
+    monkeypatch.setitem(suites.SUITES, "lose", suite)
+    for r in suite.runs():
+        write_fake_run(tmp_path / r.rel_dir, [1.0 if r.variant.name == "CBD" else 9.0], 100.0)
+    report.build_report(suite, str(tmp_path), str(tmp_path / "out"), reps=50)
+    assert "CBD loses to Base" in (tmp_path / "out" / "REPORT.md").read_text()
+
+
+def test_auc_and_torn_lines(tmp_path: Path) -> None:
+    r = report.RunResult("E", "V", 0, "", np.array([10, 20]), np.array([2.0, 4.0]), 1.0, True)
+    assert r.auc(20) == pytest.approx((10 * 2 + 10 * 3) / 20)
+    path = tmp_path / "m.jsonl"
+    path.write_text('{"step": 1}\n{"step": 2, "to')
+    assert report.read_metrics(str(path)) == [{"step": 1}]
