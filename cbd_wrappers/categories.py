@@ -236,7 +236,7 @@ class ConceptualCategories:
         NaN or inf observation: any non-finite input makes some score non-finite, and argmin
         then lands on a non-finite score, so checking that one score is enough."""
         fused = self._fused_scores()
-        if fused is None or not self.fitted:
+        if fused is None:  # also the case before the first fit
             return None
         w, c = fused
         z = obs if obs.ndim == 1 and self._flat_input else self.featurizer.pre(obs[None])[0]

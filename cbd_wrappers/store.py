@@ -357,7 +357,7 @@ class BeliefStore:
         elif self._squash and self._action_size <= 8:
             a = np.asarray(action)
             if a.shape == self._action_shape and a.dtype.kind == "f":
-                values = a.reshape(-1).tolist()
+                values = a.tolist() if a.ndim == 1 else a.reshape(-1).tolist()
                 # NaN fails every comparison, so it falls through to the full check below.
                 if all(map(operator.le, self._low_tol, values)) and all(
                     map(operator.le, values, self._high_tol)

@@ -8,7 +8,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium.vector import AutoresetMode, VectorEnv, VectorWrapper
 
-from cbd_wrappers.schedules import Schedule, as_schedule
+from cbd_wrappers.schedules import ConstantSchedule, Schedule, as_schedule
 from cbd_wrappers.store import BeliefStore
 
 _SEED_SALT = 0xCBD
@@ -57,6 +57,19 @@ class _PendingPairs:
             self._action_rows[self._n] = actions
             self._n += 1
         if self._n >= self.flush_every:
+            self.flush()
+
+    def add_one(self, obs: Any, action: Any) -> None:
+        """The single-env fast path of :meth:`add` (``batched=False``)."""
+        n = self._n
+        rows = self._obs_rows
+        if rows is None:
+            self.add(obs, action)
+            return
+        rows[n] = obs
+        self._action_rows[n] = action  # type: ignore[index]
+        self._n = n + 1
+        if n + 1 >= self.flush_every:
             self.flush()
 
     def flush(self) -> None:
@@ -135,6 +148,12 @@ class CBDBeliefWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
             raise TypeError(f"pass either a store or store options, not both: {list(store_kwargs)}")
         self.store = store or BeliefStore(env.observation_space, env.action_space, **store_kwargs)
         self.beta_schedule = as_schedule(beta)
+        # A constant β is read once instead of on every step.
+        self._constant_beta = (
+            float(self.beta_schedule.end)
+            if isinstance(self.beta_schedule, ConstantSchedule)
+            else None
+        )
         self.blend_actions = bool(blend_actions)
         self.num_steps = 0
         self._rng = _make_rng(seed)
@@ -144,6 +163,8 @@ class CBDBeliefWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
 
     @property
     def beta(self) -> float:
+        if self._constant_beta is not None:
+            return self._constant_beta
         return self.beta_schedule(self.num_steps)
 
     def flush(self) -> None:
@@ -180,18 +201,19 @@ class CBDBeliefWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
             if beta > 0.0 and self._rng.random() < beta:
                 executed = self.store.sample(np.array([self._category]), self._rng)[0]
                 blended = True
+        store = self.store
         # Validate before the env moves, so a bad action leaves env and store as they were.
-        self.store.check_action(executed)
+        store.check_action(executed)
         obs, reward, terminated, truncated, info = self.env.step(executed)
-        if not self.store.frozen:
-            self._pending.add(self._obs, executed)
+        if not store.frozen:
+            self._pending.add_one(self._obs, executed)
             self.num_steps += 1
-        beta = self.beta
-        self._remember(obs)
+        self._obs = obs  # copied into the pending rows, so an env reusing its buffer is fine
+        category = self._category = store.categorize_one(obs)
         info["cbd"] = {
-            "category": self._category,
-            "prior": self.store._prior_row(self._category),
-            "beta": beta,
+            "category": category,
+            "prior": store._prior_row(category),
+            "beta": self.beta,
             "action": executed,
             "blended": blended,
         }
