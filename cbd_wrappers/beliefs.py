@@ -155,6 +155,7 @@ class GaussianBelief:
         self.sum = np.zeros((k, d), dtype=np.float64)
         self.sum_sq = np.zeros((k, d), dtype=np.float64)
         self._table: tuple[np.ndarray, np.ndarray] | None = None
+        self._stacked: np.ndarray | None = None
 
     def update(self, categories: np.ndarray, actions: np.ndarray) -> None:
         if self.decay != 1.0:
@@ -177,6 +178,7 @@ class GaussianBelief:
             self.sum += onehot.T @ a
             self.sum_sq += onehot.T @ (a * a)
         self._table = None
+        self._stacked = None
 
     def within_variance(self) -> np.ndarray:
         """(K, D) s²_k, the floored within-category action variance (prior_var where unseen)."""
@@ -202,6 +204,12 @@ class GaussianBelief:
             self._table = (mean.astype(np.float32), predictive.astype(np.float32))
         return self._table
 
+    def stacked_table(self) -> np.ndarray:
+        """(K, 2, D) float32: :meth:`table`'s mean and variance side by side (cached)."""
+        if self._stacked is None:
+            self._stacked = np.stack(self.table(), axis=1)
+        return self._stacked
+
     def prior(self, categories: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         mean, var = self.table()
         return mean[categories], var[categories]
@@ -223,3 +231,4 @@ class GaussianBelief:
         self.sum = np.array(state["sum"], dtype=np.float64)
         self.sum_sq = np.array(state["sum_sq"], dtype=np.float64)
         self._table = None
+        self._stacked = None

@@ -235,7 +235,7 @@ class ConceptualCategories:
         no fused path (not fitted yet, or a non-linear featuriser). Raises ``ValueError`` for a
         NaN or inf observation: any non-finite input makes some score non-finite, and argmin
         then lands on a non-finite score, so checking that one score is enough."""
-        fused = self._fused_scores()
+        fused = self._fused if self._fused_at == self.kmeans.n_fits else self._fused_scores()
         if fused is None:  # also the case before the first fit
             return None
         w, c = fused

@@ -211,10 +211,11 @@ class BeliefStore:
         return self._prior_row(int(category))
 
     def _prior_row(self, category: int) -> Any:
-        table = self.belief.table()
-        if isinstance(table, tuple):
-            return table[0][category].copy(), table[1][category].copy()
-        return table[category].copy()
+        if self.discrete:
+            return self.belief.table()[category].copy()
+        # One copy of the stacked (mean, var) row, split into two views of that copy.
+        row = self.belief.stacked_table()[category].copy()
+        return row[0], row[1]
 
     def prior_torch(self, categories: Any, device: str | torch.device = "cpu") -> Any:
         """:meth:`prior` as tensors on ``device``; ``categories`` may be a tensor already there.
