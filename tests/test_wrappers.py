@@ -49,17 +49,19 @@ def test_single_env_counts_every_executed_action_and_reports_it():
     assert env.store.n_observed == steps
 
 
-def test_blend_actions_draws_from_the_prior_at_rate_beta():
+def push_right_store() -> BeliefStore:
+    """A frozen one-category CartPole belief that (almost) always says "push right"."""
+    env = gym.make("CartPole-v1")
     store = BeliefStore(
-        gym.make("CartPole-v1").observation_space,
-        gym.make("CartPole-v1").action_space,
-        n_categories=1,
-        warmup=1,
-        alpha0=1e-6,
+        env.observation_space, env.action_space, n_categories=1, warmup=1, alpha0=1e-6
     )
-    # a belief that (almost) always says "push right"
     store.observe(np.zeros((50, 4), np.float32), np.ones(50, np.int64))
     store.freeze()
+    return store
+
+
+def test_blend_actions_draws_from_the_prior_at_rate_beta():
+    store = push_right_store()
     env = CBDBeliefWrapper(
         gym.make("CartPole-v1"), store=store, beta=0.3, blend_actions=True, seed=3
     )
@@ -134,15 +136,7 @@ def test_vector_wrapper_counts_executed_actions_only(kind, mode):
 
 
 def test_vector_wrapper_blends_and_reports_executed_actions():
-    store = BeliefStore(
-        gym.make("CartPole-v1").observation_space,
-        gym.make("CartPole-v1").action_space,
-        n_categories=1,
-        warmup=1,
-        alpha0=1e-6,
-    )
-    store.observe(np.zeros((50, 4), np.float32), np.ones(50, np.int64))
-    store.freeze()
+    store = push_right_store()
     envs = CBDBeliefVectorWrapper(
         make_vec("sync", AutoresetMode.NEXT_STEP, n=8), store=store, beta=0.25, blend_actions=True
     )
