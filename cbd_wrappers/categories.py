@@ -8,7 +8,7 @@ from typing import Any
 import numpy as np
 from sklearn.cluster import MiniBatchKMeans
 
-from cbd_wrappers.features import RunningNormalizer, batch_length
+from cbd_wrappers.features import RunningNormalizer, StatefulFeaturizer, batch_length
 
 _REFIT_SAMPLE = 2_048
 
@@ -183,7 +183,7 @@ class ConceptualCategories:
     def __init__(
         self,
         n_categories: int,
-        featurizer: Any,
+        featurizer: StatefulFeaturizer,
         warmup: int = 1_000,
         refit_every: int = 10_000,
         seed: int = 0,

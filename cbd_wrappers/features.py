@@ -288,7 +288,7 @@ def is_image_space(space: spaces.Space[Any]) -> bool:
 
 def make_featurizer(
     observation_space: spaces.Space[Any], featurizer: str | FeaturizerFn = "auto", seed: int = 0
-) -> Any:
+) -> StatefulFeaturizer:
     """Choose the featuriser for ``observation_space`` (``"auto"``), or wrap a custom callable.
 
     ``featurizer`` may be ``"auto"``, ``"normalize"``, ``"pixels"``, ``"onehot"`` or a callable.
