@@ -41,10 +41,11 @@ class Variant:
 
 @dataclass(frozen=True)
 class EnvSpec:
-    """An environment and its budget in environment steps."""
+    """An environment, its budget in environment steps, and flags for this env only."""
 
     env_id: str
     total_timesteps: int
+    args: tuple[str, ...] = ()
 
     @property
     def slug(self) -> str:
@@ -82,6 +83,7 @@ class Run:
             "--run-name",
             f"seed{self.seed}",
             *self.common_args,
+            *self.env.args,
             *self.variant.args,
         ]
 
@@ -135,10 +137,28 @@ DQN_VARIANTS = (
     Variant("Double DQN", DQN_SCRIPT, ("--no-cbd", "--double")),
     Variant("Dueling DQN", DQN_SCRIPT, ("--no-cbd", "--dueling")),
 )
+# cbd_dqn.py's previous, cheaper DQN settings: 4 envs, a 64x64 network, 64 gradient steps per
+# 256 env steps (a replay ratio of 1/4, half the default's), lr 1e-3 annealed to 0. The
+# LunarLander, CarRacing and MetaDrive budgets were sized for them; the defaults (zoo's CartPole
+# DQN) cost about 3x the compute per env step.
+COMPACT_DQN_ARGS = (
+    "--num-envs",
+    "4",
+    "--hidden-sizes",
+    "64",
+    "64",
+    "--gradient-steps",
+    "64",
+    "--target-network-frequency",
+    "64",
+    "--learning-rate",
+    "0.001",
+    "--anneal-lr",
+)
 CLASSIC_ENVS = (
     EnvSpec("CartPole-v1", 100_000),
     EnvSpec("Acrobot-v1", 100_000),
-    EnvSpec("LunarLander-v3", 300_000),
+    EnvSpec("LunarLander-v3", 300_000, COMPACT_DQN_ARGS),
 )
 
 SUITES: dict[str, Suite] = {
@@ -150,14 +170,15 @@ SUITES: dict[str, Suite] = {
         cbd="CBDQ",
         common_args=("--save-model",),
         description="CBDQ against DQN, Double DQN and Dueling DQN on classic control and Box2D "
-        "(the script's defaults; only the budget differs between environments).",
+        "(the script's defaults, zoo's CartPole DQN, on CartPole and Acrobot; LunarLander's 300k "
+        "steps use the cheaper COMPACT_DQN_ARGS).",
         results_dir="benchmarks/results/classic",
     ),
     # Throughput only: CBDQ and DQN with the same settings, run one at a time (--jobs 1) so
     # that neither slows the other.
     "classic-sps": Suite(
         name="classic-sps",
-        envs=(EnvSpec("CartPole-v1", 30_000), EnvSpec("LunarLander-v3", 30_000)),
+        envs=(EnvSpec("CartPole-v1", 30_000), EnvSpec("LunarLander-v3", 30_000, COMPACT_DQN_ARGS)),
         variants=DQN_VARIANTS[:2],
         seeds=(0, 1, 2),
         cbd="CBDQ",
@@ -242,26 +263,30 @@ SUITES: dict[str, Suite] = {
 }
 
 
-# Declared, not yet run. Budgets estimated for 2 cores with --jobs 2 and nothing else running
-# (each run then has one core):
-# - carracing: ~42 steps/s per run with these flags (CarRacing steps at ~190/s; a batch-64
-#   Nature-CNN update takes ~75 ms on one thread, 64 of them every 256 steps), so 75k steps plus
-#   3 evaluations of 5 episodes take ~32 minutes a run, 3 rounds of 2 runs ~95 minutes.
+# Budgets sized to run both suites in one session on 2 cores with --jobs 2 and nothing else
+# running (each run then has one core), about 50 minutes each:
+# - carracing: CarRacing steps at ~190/s; a batch-32 Nature-CNN update takes ~39 ms on one
+#   thread (benchmarks/results/carracing/pixel_overhead.md), 64 of them every 256 steps (Nature
+#   DQN's one update per 4 steps at batch 32), so ~65 steps/s a run: 50k steps plus 2
+#   evaluations of 5 episodes take ~14 minutes a run, 3 rounds of 2 runs ~45 minutes.
 # - metadrive: state-only MetaDrive at ~600 steps/s per core plus the AsyncVectorEnv, the
-#   wrapper and the MLP updates make ~250 steps/s per run; 50k steps plus ~25 s of start-up
-#   (one MetaDrive process per env) take ~4 minutes a run, 24 rounds of 2 runs ~100 minutes.
+#   wrapper and the MLP updates make ~250 steps/s per run; 25k steps plus start-up (one MetaDrive
+#   process per env) take ~2 minutes a run, 24 rounds of 2 runs ~50 minutes.
 #   The greedy policy on a fixed map is deterministic, so 2 eval episodes suffice.
 SUITES["carracing"] = Suite(
     name="carracing",
-    envs=(EnvSpec("CarRacing-v3", 75_000),),
+    envs=(EnvSpec("CarRacing-v3", 50_000),),
     variants=DQN_VARIANTS[:2],
     seeds=(0, 1, 2),
     cbd="CBDQ",
     common_args=(
+        *COMPACT_DQN_ARGS,
         "--env-kwargs",
         '{"continuous": false}',
         "--buffer-size",
         "50000",
+        "--batch-size",
+        "32",
         "--learning-rate",
         "0.00025",
         "--eval-every",
@@ -271,21 +296,28 @@ SUITES["carracing"] = Suite(
         "--save-model",
     ),
     description="CBDQ against DQN on CarRacing-v3 from pixels (5 discrete actions; grayscale "
-    "84x84, 4 stacked frames, Nature CNN) at 75k steps (the paper runs 2M); the script's "
-    "defaults except a 50k-transition uint8 replay buffer (2.6 GiB a run) and the paper's "
-    "learning rate 2.5e-4.",
+    "84x84, 4 stacked frames, Nature CNN) at 50k steps (the paper runs 2M): "
+    "benchmarks.suites.COMPACT_DQN_ARGS with batch 32 (one update per 4 steps, as Nature DQN), "
+    "a 50k-transition uint8 replay buffer (2.6 GiB a run) and the paper's learning rate 2.5e-4.",
     results_dir="benchmarks/results/carracing",
 )
 SUITES["metadrive"] = Suite(
     name="metadrive",
-    envs=tuple(EnvSpec(metadrive_env_id(m), 50_000) for m in METADRIVE_MAPS),
+    envs=tuple(EnvSpec(metadrive_env_id(m), 25_000) for m in METADRIVE_MAPS),
     variants=DQN_VARIANTS[:2],
     seeds=(0, 1, 2),
     cbd="CBDQ",
-    common_args=("--eval-every", "10000", "--eval-episodes", "2", "--save-model"),
+    common_args=(
+        *COMPACT_DQN_ARGS,
+        "--eval-every",
+        "12500",
+        "--eval-episodes",
+        "2",
+        "--save-model",
+    ),
     description="CBDQ against DQN on the paper's eight MetaDrive maps (state observations, "
-    "25 discrete actions, traffic density 0.1, no accidents) at 50k steps (the paper runs 2M); "
-    "the script's defaults. Needs the metadrive extra and its assets, e.g. "
+    "25 discrete actions, traffic density 0.1, no accidents) at 25k steps (the paper runs 2M), "
+    "with benchmarks.suites.COMPACT_DQN_ARGS. Needs the metadrive extra and its assets, e.g. "
     "`python -m cbd_wrappers.envs.metadrive --prepare-offline` for state-only offline runs.",
     results_dir="benchmarks/results/metadrive",
 )

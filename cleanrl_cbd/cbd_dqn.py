@@ -38,14 +38,14 @@ The MetaDrive maps of the paper are registered as ``cbd/MetaDrive-<blocks>-v0`` 
 ``cbd_wrappers.envs`` (imported here; it does not import MetaDrive). MetaDrive allows one
 simulator per process, so with ``--vector-env auto`` those ids run in an ``AsyncVectorEnv``.
 
-Defaults: one set for every classic-control/Box2D env (only the budget changes). The DQN part
-starts from rl-baselines3-zoo's tuned CartPole DQN (batch 64, buffer 100k, learning_starts 1k,
-training in phases every 256 env steps with the target copied once per phase, ε 1 → 0.04 over
-16% of the run), cut down to fit two CPU cores: a 64×64 network, 64 gradient steps per phase
-(replay ratio 1/4 instead of 1/2), 4 envs, lr 1e-3 annealed to 0. The CBD part, β 0 → 0.5 over
+Defaults: the DQN part is rl-baselines3-zoo's tuned CartPole DQN (one env, a 256×256 network,
+lr 2.3e-3, batch 64, buffer 100k, learning_starts 1k, 128 gradient steps every 256 env steps with
+the target copied once per phase, ε 1 → 0.04 over 16% of the run). The CBD part, β 0 → 0.5 over
 half the run with ``max`` smoothing, was chosen on tuning seeds 100-104 only: with β → 0.05
 CartPole learned and then collapsed, and softmax smoothing at a fixed τ kept Acrobot from
-learning (benchmarks/results/classic/TUNING.md).
+learning (benchmarks/results/classic/TUNING.md). The benchmark suites for LunarLander, CarRacing
+and MetaDrive use a cheaper set (4 envs, a 64×64 network, 64 gradient steps per phase, lr 1e-3
+annealed to 0; ``benchmarks/suites.py``) to fit their budgets on two CPU cores.
 
 Example:
     python cleanrl_cbd/cbd_dqn.py                                  # CBDQ on CartPole-v1
@@ -130,11 +130,11 @@ class Args:
     process (MetaDrive)"""
     total_timesteps: int = 100_000
     """total environment steps (summed over the vector envs)"""
-    learning_rate: float = 1e-3
+    learning_rate: float = 2.3e-3
     """the learning rate of the optimizer"""
-    anneal_lr: bool = True
-    """anneal the learning rate linearly to 0 over the run (steadies the final greedy policy)"""
-    num_envs: int = 4
+    anneal_lr: bool = False
+    """anneal the learning rate linearly to 0 over the run"""
+    num_envs: int = 1
     """the number of parallel game environments (SyncVectorEnv)"""
     buffer_size: int = 100_000
     """the replay memory buffer size"""
@@ -142,8 +142,8 @@ class Args:
     """the discount factor gamma"""
     tau: float = 1.0
     """the target network update rate (1.0 = hard copy)"""
-    target_network_frequency: int = 64
-    """gradient steps between target network updates (64: one copy per training phase)"""
+    target_network_frequency: int = 128
+    """gradient steps between target network updates (128: one copy per training phase)"""
     batch_size: int = 64
     """the batch size of samples from the replay memory"""
     start_e: float = 1.0
@@ -156,9 +156,9 @@ class Args:
     """environment steps before learning starts"""
     train_frequency: int = 256
     """environment steps between training phases"""
-    gradient_steps: int = 64
-    """gradient steps per training phase (64 per 256 env steps: a replay ratio of 1/4)"""
-    hidden_sizes: tuple[int, ...] = (64, 64)
+    gradient_steps: int = 128
+    """gradient steps per training phase (128 per 256 env steps: a replay ratio of 1/2)"""
+    hidden_sizes: tuple[int, ...] = (256, 256)
     """hidden layer sizes of the Q-network (vector observations; images use the Nature CNN)"""
     max_grad_norm: float = 10.0
     """gradient-norm clip"""

@@ -31,8 +31,32 @@ def test_pixel_and_driving_suites(name: str) -> None:
     if name == "carracing":
         assert [e.env_id for e in suite.envs] == ["CarRacing-v3"]
         assert cbd_dqn.parse_env_kwargs(args.env_kwargs) == {"continuous": False}
+        # The suite's own learning rate and batch come after COMPACT_DQN_ARGS and win.
+        assert (args.learning_rate, args.batch_size, args.num_envs) == (2.5e-4, 32, 4)
     else:
         assert [e.env_id for e in suite.envs] == [metadrive_env_id(m) for m in METADRIVE_MAPS]
+        assert (args.hidden_sizes, args.gradient_steps, args.anneal_lr) == ((64, 64), 64, True)
+
+
+def test_classic_suite_uses_the_defaults_except_on_lunarlander() -> None:
+    defaults = cbd_dqn.Args()
+    for run in suites.SUITES["classic"].runs():
+        args = tyro.cli(cbd_dqn.Args, args=run.command("python", "/runs")[2:])
+        assert args.double == (run.variant.name == "Double DQN")
+        if run.env.env_id == "LunarLander-v3":
+            assert (args.num_envs, args.hidden_sizes, args.learning_rate) == (4, (64, 64), 1e-3)
+            assert (args.gradient_steps, args.target_network_frequency, args.anneal_lr) == (
+                64,
+                64,
+                True,
+            )
+        else:
+            assert (args.num_envs, args.hidden_sizes, args.learning_rate) == (
+                defaults.num_envs,
+                defaults.hidden_sizes,
+                defaults.learning_rate,
+            )
+            assert args.gradient_steps == defaults.gradient_steps
 
 
 def test_pixel_overhead_runs(capsys: pytest.CaptureFixture[str]) -> None:
