@@ -266,8 +266,9 @@ SUITES: dict[str, Suite] = {
 # Budgets sized to run both suites in one session on 2 cores with --jobs 2 and nothing else
 # running (each run then has one core), about 50 minutes each:
 # - carracing: CarRacing steps at ~190/s; a batch-32 Nature-CNN update takes ~39 ms on one
-#   thread (benchmarks/results/carracing/pixel_overhead.md), 64 of them every 256 steps (Nature
-#   DQN's one update per 4 steps at batch 32), so ~65 steps/s a run: 50k steps plus 2
+#   idle thread (63 ms with both cores busy: benchmarks/results/carracing/pixel_overhead.md),
+#   64 of them every 256 steps (Nature DQN's one update per 4 steps at batch 32), so ~65 steps/s
+#   a run: 50k steps plus 2
 #   evaluations of 5 episodes take ~14 minutes a run, 3 rounds of 2 runs ~45 minutes.
 # - metadrive: state-only MetaDrive at ~600 steps/s per core plus the AsyncVectorEnv, the
 #   wrapper and the MLP updates make ~250 steps/s per run; 25k steps plus start-up (one MetaDrive
