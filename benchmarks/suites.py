@@ -301,6 +301,8 @@ SUITES["carracing"] = Suite(
     "benchmarks.suites.COMPACT_DQN_ARGS with batch 32 (one update per 4 steps, as Nature DQN), "
     "a 50k-transition uint8 replay buffer (2.6 GiB a run) and the paper's learning rate 2.5e-4.",
     results_dir="benchmarks/results/carracing",
+    # Two evaluations a run are too few for a curve; the training episodes give one.
+    stability_stats=True,
 )
 SUITES["metadrive"] = Suite(
     name="metadrive",
@@ -321,6 +323,8 @@ SUITES["metadrive"] = Suite(
     "with benchmarks.suites.COMPACT_DQN_ARGS. Needs the metadrive extra and its assets, e.g. "
     "`python -m cbd_wrappers.envs.metadrive --prepare-offline` for state-only offline runs.",
     results_dir="benchmarks/results/metadrive",
+    # Two evaluations a run are too few for a curve; the training episodes give one.
+    stability_stats=True,
 )
 
 
