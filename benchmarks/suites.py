@@ -264,19 +264,19 @@ SUITES: dict[str, Suite] = {
 
 
 # Budgets sized to run both suites in one session on 2 cores with --jobs 2 and nothing else
-# running (each run then has one core), about 50 minutes each:
+# running (each run then has one core):
 # - carracing: CarRacing steps at ~190/s; a batch-32 Nature-CNN update takes ~39 ms on one
 #   idle thread (63 ms with both cores busy: benchmarks/results/carracing/pixel_overhead.md),
 #   64 of them every 256 steps (Nature DQN's one update per 4 steps at batch 32), so ~65 steps/s
-#   a run: 50k steps plus 2
-#   evaluations of 5 episodes take ~14 minutes a run, 3 rounds of 2 runs ~45 minutes.
-# - metadrive: state-only MetaDrive at ~600 steps/s per core plus the AsyncVectorEnv, the
-#   wrapper and the MLP updates make ~250 steps/s per run; 25k steps plus start-up (one MetaDrive
-#   process per env) take ~2 minutes a run, 24 rounds of 2 runs ~50 minutes.
+#   a run: 30k steps plus 2 evaluations of 5 episodes take ~9 minutes a run, 3 rounds of 2 runs
+#   ~30 minutes.
+# - metadrive: state-only MetaDrive, 4 simulator processes a run in an AsyncVectorEnv plus one
+#   for evaluation, measured at ~140 steps/s a run with two runs side by side; 25k steps plus
+#   start-up take ~3.3 minutes a run, 24 rounds of 2 runs ~80 minutes.
 #   The greedy policy on a fixed map is deterministic, so 2 eval episodes suffice.
 SUITES["carracing"] = Suite(
     name="carracing",
-    envs=(EnvSpec("CarRacing-v3", 50_000),),
+    envs=(EnvSpec("CarRacing-v3", 30_000),),
     variants=DQN_VARIANTS[:2],
     seeds=(0, 1, 2),
     cbd="CBDQ",
@@ -291,13 +291,13 @@ SUITES["carracing"] = Suite(
         "--learning-rate",
         "0.00025",
         "--eval-every",
-        "25000",
+        "15000",
         "--eval-episodes",
         "5",
         "--save-model",
     ),
     description="CBDQ against DQN on CarRacing-v3 from pixels (5 discrete actions; grayscale "
-    "84x84, 4 stacked frames, Nature CNN) at 50k steps (the paper runs 2M): "
+    "84x84, 4 stacked frames, Nature CNN) at 30k steps (the paper runs 2M): "
     "benchmarks.suites.COMPACT_DQN_ARGS with batch 32 (one update per 4 steps, as Nature DQN), "
     "a 50k-transition uint8 replay buffer (2.6 GiB a run) and the paper's learning rate 2.5e-4.",
     results_dir="benchmarks/results/carracing",
