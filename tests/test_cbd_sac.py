@@ -366,5 +366,6 @@ def test_capture_video(tmp_path: Path) -> None:
     cmd += ["--buffer-size", "1000", "--eval-episodes", "1", "--output-dir", str(tmp_path)]
     cmd += ["--run-name", "video", "--belief-warmup", "50"]
     env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "MUJOCO_GL")}
-    subprocess.run(cmd, check=True, env=env, capture_output=True, timeout=240)
+    # The timeout guards against a hang only: on loaded cores the run has taken over 240 s.
+    subprocess.run(cmd, check=True, env=env, capture_output=True, timeout=900)
     assert list((tmp_path / "video" / "videos").glob("*.mp4"))
