@@ -809,21 +809,19 @@ def _stability_markdown(
         f"the late mean, with a 95% bootstrap CI over seeds ({reps} resamples of the seeds "
         "with replacement; with few seeds the interval is wide and sits low, since a "
         "resample repeats seeds).",
-        f"- The paper claims higher initial returns and lower late variance for {suite.cbd}, "
-        "so the claim predicts a higher early AUC and a lower late spread (within-run and "
-        "across seeds) than the baselines'. Read the spread next to the late mean: a policy "
-        "that scores less can also vary less.",
+        f"- {suite.stability_claim or 'The paper makes no claim about these statistics here.'} "
+        "Read the spread next to the late mean: a policy that scores less can also vary less.",
         "- IQMs have 95% stratified-bootstrap CIs. n counts the runs with a value: a run "
         "without episodes in a window (or with fewer than two, for a std) is NaN and left out.",
         "",
     ]
     for key, title in (
-        ("early_auc", "Early AUC (IQM [95% CI]; higher is the paper's claim)"),
-        ("late_std", "Late within-run std (IQM [95% CI]; lower is the paper's claim)"),
+        ("early_auc", "Early AUC (IQM [95% CI]; higher is faster initial learning)"),
+        ("late_std", "Late within-run std (IQM [95% CI]; lower is steadier)"),
         ("late_mean", "Late mean (IQM [95% CI])"),
         (
             "late_mean_seed_std",
-            "Across-seed std of the late mean (std [95% CI]; lower is the paper's claim)",
+            "Across-seed std of the late mean (std [95% CI]; lower is steadier)",
         ),
     ):
         lines += [f"### {title}", "", "| Variant | " + " | ".join(envs) + " |"]

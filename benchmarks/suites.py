@@ -93,7 +93,8 @@ class Suite:
     """Variants × envs × seeds. ``cbd`` names the variant compared with every other one.
 
     ``stability_stats`` adds the report's early and late-stage statistics of the training
-    episodes (early returns, late spread), for suites whose claim is about those.
+    episodes (early returns, late spread), for suites whose claim is about those;
+    ``stability_claim`` says, in a sentence, what the paper claims there and what that predicts.
     """
 
     name: str
@@ -105,6 +106,7 @@ class Suite:
     description: str = ""
     results_dir: str = field(default="")
     stability_stats: bool = False
+    stability_claim: str = ""
 
     def __post_init__(self) -> None:
         names = [v.name for v in self.variants]
@@ -259,6 +261,9 @@ SUITES: dict[str, Suite] = {
         results_dir="benchmarks/results/atari",
         # The paper's Atari claim is about early returns and late variance, not final scores.
         stability_stats=True,
+        stability_claim="The paper claims higher initial returns and lower late variance for "
+        "CBDPPO (§6.1, Figure 3), so the claim predicts a higher early AUC and a lower late "
+        "spread (within-run and across seeds) than PPO's.",
     ),
 }
 
@@ -303,6 +308,10 @@ SUITES["carracing"] = Suite(
     results_dir="benchmarks/results/carracing",
     # Two evaluations a run are too few for a curve; the training episodes give one.
     stability_stats=True,
+    stability_claim='The paper says that on CarRacing CBDQ "attains convergence within the '
+    "first 20% of training iterations while maintaining the highest observed reward levels "
+    'throughout learning" (§6.1), so the claim predicts a higher early AUC and a higher late '
+    "mean than DQN's.",
 )
 SUITES["metadrive"] = Suite(
     name="metadrive",
@@ -325,6 +334,9 @@ SUITES["metadrive"] = Suite(
     results_dir="benchmarks/results/metadrive",
     # Two evaluations a run are too few for a curve; the training episodes give one.
     stability_stats=True,
+    stability_claim='The paper says that on MetaDrive CBDQ "consistently outperforms all '
+    'baselines, showing stable learning and higher cumulative rewards" (§6.1), so the claim '
+    "predicts a higher late mean and a lower late spread than DQN's on every map.",
 )
 
 

@@ -260,6 +260,7 @@ def test_report_stability_and_perf(tmp_path: Path, monkeypatch: pytest.MonkeyPat
         (0, 1, 2),
         cbd="CBD",
         stability_stats=True,
+        stability_claim="The claim under test.",
     )
     monkeypatch.setitem(suites.SUITES, "stab", suite)
     env_seconds = {"CBD": [1.0, 2.0, 10.0], "Base": [4.0, 4.0, 4.0]}
@@ -317,7 +318,8 @@ def test_report_stability_and_perf(tmp_path: Path, monkeypatch: pytest.MonkeyPat
         "## Early returns and late-stage spread (training episodes)",
         "the first and the last 1/3 of the budget",
         "early ≤ 100, late > 200 steps",
-        "lower is the paper's claim",
+        "lower is steadier",
+        "- The claim under test. Read the spread next to the late mean",
         "3.0 [",
         "(n=2 of 3)",
         "1.00 [",
