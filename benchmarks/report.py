@@ -26,6 +26,7 @@ import math
 import os
 import platform
 import subprocess
+import textwrap
 import warnings
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -382,8 +383,9 @@ def plot_mean_and_band(
         ax.plot(x, mean, label=f"{label} (n={len(curves)})")
         ax.fill_between(x, low, high, alpha=0.2)
     ax.set_xlabel("environment steps")
-    ax.set_ylabel(ylabel)
-    ax.set_title(title)
+    ax.set_ylabel(ylabel, fontsize=9)
+    # Long env ids (cbd/MetaDrive-SROYCTRYS-v0) would run the title off the figure.
+    ax.set_title(textwrap.fill(title, width=60), fontsize=10)
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
     fig.tight_layout()
