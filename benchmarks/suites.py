@@ -274,10 +274,11 @@ SUITES: dict[str, Suite] = {
 #   idle thread (63 ms with both cores busy: benchmarks/results/carracing/pixel_overhead.md),
 #   64 of them every 256 steps (Nature DQN's one update per 4 steps at batch 32), so ~65 steps/s
 #   a run: 30k steps plus 2 evaluations of 5 episodes take ~9 minutes a run, 3 rounds of 2 runs
-#   ~30 minutes.
+#   ~30 minutes (the committed run: 690-745 s a run, 36 minutes in all).
 # - metadrive: state-only MetaDrive, 4 simulator processes a run in an AsyncVectorEnv plus one
 #   for evaluation, measured at ~140 steps/s a run with two runs side by side; 25k steps plus
-#   start-up take ~3.3 minutes a run, 24 rounds of 2 runs ~80 minutes.
+#   start-up take ~3.3 minutes a run, 24 rounds of 2 runs ~80 minutes (the committed run: 57
+#   minutes, since most maps end episodes sooner and step faster than SROYCTRYS).
 #   The greedy policy on a fixed map is deterministic, so 2 eval episodes suffice.
 SUITES["carracing"] = Suite(
     name="carracing",
