@@ -278,7 +278,7 @@ SUITES: dict[str, Suite] = {
 # - metadrive: state-only MetaDrive, 4 simulator processes a run in an AsyncVectorEnv plus one
 #   for evaluation, measured at ~140 steps/s a run with two runs side by side; 25k steps plus
 #   start-up take ~3.3 minutes a run, 24 rounds of 2 runs ~80 minutes (the committed run: 57
-#   minutes, since most maps end episodes sooner and step faster than SROYCTRYS).
+#   minutes; SROYCTRYS is among the slowest maps, the others ran at up to 342 steps/s).
 #   The greedy policy on a fixed map is deterministic, so 2 eval episodes suffice.
 SUITES["carracing"] = Suite(
     name="carracing",
