@@ -1,0 +1,306 @@
+"""What the three scripts share that is not the algorithm, written once (cf. CleanRL's
+``cleanrl_utils``): the run folder, config and metric logging (jsonl, TensorBoard, wandb), the
+progress bar, seeding, ``--env-kwargs``, pixel preprocessing, episode bookkeeping of vector envs,
+``model.pt`` loading and argument checks.
+
+Example:
+    >>> parse_env_kwargs('{"continuous": false}')
+    {'continuous': False}
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import random
+import sys
+import time
+from collections.abc import Iterable, Mapping
+from dataclasses import asdict, is_dataclass
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import torch
+from gymnasium import spaces
+
+from cbd_wrappers.features import is_image_space
+
+# ---------------------------------------------------------------- argument checks
+
+
+def flag(name: str) -> str:
+    """``batch_size`` -> ``--batch-size``: the name a user typed."""
+    return "--" + name.replace("_", "-")
+
+
+def require_positive(args: Any, *names: str) -> None:
+    """Each named field must be >= 1 (counts, sizes, frequencies)."""
+    for name in names:
+        value = getattr(args, name)
+        if value < 1:
+            raise ValueError(f"{flag(name)} must be >= 1, got {value}")
+
+
+def require_non_negative(args: Any, *names: str) -> None:
+    for name in names:
+        value = getattr(args, name)
+        if value < 0:
+            raise ValueError(f"{flag(name)} must be >= 0, got {value}")
+
+
+def require_unit(args: Any, *names: str, open_left: bool = False) -> None:
+    """Each named field must lie in [0, 1] (or (0, 1] with ``open_left``)."""
+    for name in names:
+        value = getattr(args, name)
+        low_ok = value > 0.0 if open_left else value >= 0.0
+        if not (low_ok and value <= 1.0):
+            interval = "(0, 1]" if open_left else "[0, 1]"
+            raise ValueError(f"{flag(name)} must be in {interval}, got {value}")
+
+
+def parse_env_kwargs(text: str) -> dict[str, Any]:
+    """``--env-kwargs`` (a JSON object) -> keyword arguments for ``gym.make``.
+
+    Example:
+        >>> parse_env_kwargs("{}")
+        {}
+    """
+    try:
+        kwargs = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise ValueError(
+            f"--env-kwargs must be a JSON object such as '{{\"continuous\": false}}', got "
+            f"{text!r} ({exc})"
+        ) from None
+    if not isinstance(kwargs, dict):
+        raise ValueError(f"--env-kwargs must be a JSON object, got {type(kwargs).__name__}")
+    if "render_mode" in kwargs:
+        raise ValueError("--env-kwargs must not set render_mode (--capture-video sets it)")
+    return kwargs
+
+
+# ---------------------------------------------------------------- seeding and device
+
+
+def seed_everything(seed: int, torch_deterministic: bool = True, threads: int = 0) -> None:
+    """Python's, numpy's global and torch's RNGs; cuDNN determinism; torch threads (0: keep)."""
+    random.seed(seed)
+    np.random.seed(seed)  # noqa: NPY002 (libraries that still draw from the global RNG)
+    torch.manual_seed(seed)
+    torch.backends.cudnn.deterministic = torch_deterministic
+    if threads > 0:
+        torch.set_num_threads(threads)
+
+
+def pick_device(cuda: bool) -> torch.device:
+    return torch.device("cuda" if cuda and torch.cuda.is_available() else "cpu")
+
+
+# ---------------------------------------------------------------- run folder and logging
+
+
+class MetricLogger:
+    """Each record goes to TensorBoard (numbers only) and as one JSON line to ``metrics.jsonl``.
+
+    Example:
+        >>> import tempfile
+        >>> with tempfile.TemporaryDirectory() as d:
+        ...     logger = MetricLogger(d)
+        ...     logger.log(10, {"charts/SPS": 100})
+        ...     logger.close()
+        ...     open(os.path.join(d, "metrics.jsonl")).read().strip()
+        '{"step": 10, "charts/SPS": 100}'
+    """
+
+    def __init__(self, run_dir: str, hyperparameters: Mapping[str, Any] | None = None) -> None:
+        from torch.utils.tensorboard import SummaryWriter
+
+        self.writer = SummaryWriter(run_dir)
+        if hyperparameters:
+            rows = "\n".join(f"|{k}|{v}|" for k, v in hyperparameters.items())
+            self.writer.add_text("hyperparameters", "|param|value|\n|-|-|\n" + rows)
+        self.file = open(os.path.join(run_dir, "metrics.jsonl"), "a", encoding="utf-8")  # noqa: SIM115
+
+    def log(self, step: int, values: Mapping[str, Any]) -> None:
+        for key, value in values.items():
+            if isinstance(value, int | float | np.number) and not isinstance(value, bool):
+                self.writer.add_scalar(key, value, step)
+        record = {k: (v.item() if isinstance(v, np.generic) else v) for k, v in values.items()}
+        self.file.write(json.dumps({"step": int(step), **record}) + "\n")
+
+    def close(self) -> None:
+        self.file.close()
+        self.writer.close()
+
+
+def start_run(
+    args: Any, default_name: str, extra_config: Mapping[str, Any] | None = None
+) -> tuple[str, MetricLogger]:
+    """Create ``<output_dir>/<run_name>``, write ``config.json``, start wandb if ``--track``.
+
+    ``args`` is the script's dataclass; it must have ``output_dir``, ``run_name``, ``track``,
+    ``wandb_project_name`` and ``wandb_entity``. Returns (run folder, metric logger).
+    """
+    config = asdict(args) if is_dataclass(args) else dict(vars(args))
+    run_name = args.run_name or default_name
+    run_dir = os.path.join(args.output_dir, run_name)
+    try:
+        os.makedirs(run_dir, exist_ok=True)
+    except OSError as exc:
+        raise ValueError(f"cannot create the run folder {run_dir!r}: {exc.strerror}") from None
+    meta = {"run_name": run_name, "torch": torch.__version__, "gymnasium": gym.__version__}
+    with open(os.path.join(run_dir, "config.json"), "w", encoding="utf-8") as fh:
+        json.dump({**config, **meta, **dict(extra_config or {})}, fh, indent=2)
+    if args.track:
+        try:
+            import wandb
+        except ImportError as exc:
+            raise ImportError("--track needs wandb: pip install wandb") from exc
+        wandb.init(
+            project=args.wandb_project_name,
+            entity=args.wandb_entity,
+            sync_tensorboard=True,
+            config=config,
+            name=run_name,
+            save_code=True,
+        )
+    return run_dir, MetricLogger(run_dir, config)
+
+
+def finish_run(run_dir: str, summary: Mapping[str, Any], track: bool = False) -> None:
+    """Write the ``DONE`` marker (the benchmark runner treats a run as finished only then)."""
+    with open(os.path.join(run_dir, "DONE"), "w", encoding="utf-8") as fh:
+        fh.write(json.dumps(dict(summary)) + "\n")
+    if track:
+        import wandb
+
+        wandb.finish()
+
+
+def run_timestamp() -> int:
+    return int(time.time())
+
+
+class Progress:
+    """A tqdm bar with steps, SPS and the recent return; silent when stdout is not a TTY."""
+
+    def __init__(self, total: int, enabled: bool = True) -> None:
+        self.bar = None
+        if enabled and sys.stdout.isatty():
+            from tqdm import tqdm
+
+            self.bar = tqdm(total=total, unit="step", dynamic_ncols=True)
+
+    def update(self, n: int, **postfix: Any) -> None:
+        if self.bar is not None:
+            self.bar.update(n)
+            if postfix:
+                self.bar.set_postfix(**postfix, refresh=False)
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.close()
+
+
+# ---------------------------------------------------------------- vector-env bookkeeping
+
+
+class EpisodeLog:
+    """Logs one point per finished episode, for every env (none dropped on a shared step).
+
+    It reads the vector ``RecordEpisodeStatistics`` layout (``info["episode"]`` with the
+    ``info["_episode"]`` mask) and keeps the last ``window`` returns for the progress bar.
+    """
+
+    def __init__(self, logger: MetricLogger, window: int = 20) -> None:
+        self.logger, self.window = logger, window
+        self.recent: list[float] = []
+
+    def record(self, step: int, info: Mapping[str, Any]) -> None:
+        if "_episode" not in info:
+            return
+        for i in np.flatnonzero(info["_episode"]):
+            ret, length = float(info["episode"]["r"][i]), int(info["episode"]["l"][i])
+            self.recent = (self.recent + [ret])[-self.window :]
+            self.logger.log(step, {"charts/episodic_return": ret, "charts/episodic_length": length})
+
+    @property
+    def recent_mean(self) -> float:
+        return float(np.mean(self.recent)) if self.recent else float("nan")
+
+
+def true_next_obs(next_obs: np.ndarray, info: Mapping[str, Any], dtype: Any = None) -> np.ndarray:
+    """``next_obs`` with the true last observation of every env whose episode ended this step.
+
+    Under SAME_STEP autoreset ``next_obs`` already holds the reset observation of those envs;
+    the last one is ``info["final_obs"]`` (used to bootstrap truncations).
+    """
+    real = np.array(next_obs, dtype=dtype, copy=True)
+    if "_final_obs" in info:
+        for i in np.flatnonzero(info["_final_obs"]):
+            real[i] = info["final_obs"][i]
+    return real
+
+
+# ---------------------------------------------------------------- envs and pixels
+
+
+def check_env_id(env_id: str) -> None:
+    """An unknown id is a one-line error that names the id, before anything is built."""
+    try:
+        gym.spec(env_id)
+    except gym.error.Error as exc:
+        raise ValueError(f"unknown --env-id {env_id!r}: {exc}") from None
+
+
+def is_pixel_space(space: spaces.Space[Any]) -> bool:
+    """Raw image observations: a uint8 Box of shape (H, W) or (H, W, C), both sides >= 8."""
+    return is_image_space(space) and len(space.shape or ()) in (2, 3)
+
+
+def preprocess_pixels(env: gym.Env, frame_stack: int) -> gym.Env:
+    """Grayscale, resize to 84×84 and stack the last ``frame_stack`` frames: uint8 (S, 84, 84).
+
+    Example:
+        >>> env = preprocess_pixels(gym.make("CarRacing-v3", continuous=False), 4)
+        >>> env.observation_space.shape, env.observation_space.dtype
+        ((4, 84, 84), dtype('uint8'))
+    """
+    shape = env.observation_space.shape
+    assert shape is not None
+    if len(shape) == 3:
+        if shape[-1] == 3:
+            env = gym.wrappers.GrayscaleObservation(env)
+        elif shape[-1] == 1:
+            env = gym.wrappers.ReshapeObservation(env, shape[:2])
+        else:
+            raise TypeError(
+                f"image observations must be (H, W), (H, W, 1) or RGB (H, W, 3), got {shape}"
+            )
+    env = gym.wrappers.ResizeObservation(env, (84, 84))
+    return gym.wrappers.FrameStackObservation(env, frame_stack)
+
+
+# ---------------------------------------------------------------- saved models
+
+
+def load_model_file(path: str, required: Iterable[str], script: str) -> dict[str, Any]:
+    """Read a ``model.pt`` of ``script`` (tensors and plain data only: no pickle).
+
+    A missing file, a file torch cannot read and a file of another script each raise
+    ``ValueError`` with one line that names the problem.
+    """
+    if not os.path.isfile(path):
+        raise ValueError(f"--load-model {path!r}: no such file")
+    try:
+        checkpoint = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as exc:  # torch raises several types for corrupt or foreign files
+        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        raise ValueError(f"--load-model {path!r} is not a {script} model.pt ({first})") from None
+    missing = [key for key in required if not isinstance(checkpoint, dict) or key not in checkpoint]
+    if missing:
+        raise ValueError(
+            f"--load-model {path!r} is not a {script} model.pt (missing {', '.join(missing)})"
+        )
+    return checkpoint
