@@ -118,21 +118,27 @@ class GaussianBelief:
     The sufficient statistics per category are the (forgotten) number of actions ``n_k``, their
     sum and their sum of squares.  From them:
 
-    * ``s²_k``: the within-category action variance, floored at ``var_floor``; it is the
-      observation noise σ²_obs of eqs. 10–11.
+    * ``s²_k``: the within-category action variance. It is the posterior mean of a conjugate
+      (inverse-gamma) prior on the variance worth ``prior_count`` pseudo-actions of variance
+      ``prior_var``: ``s²_k = (ν₀·σ²₀ + M2_k) / (ν₀ + n_k)``, with ``M2_k`` the sum of squared
+      deviations from the category's mean action. So a category with no evidence has the prior
+      variance, one with a single action is still wide, and much evidence gives the sample
+      variance: the least-known category has the widest belief, never the tightest. It is
+      floored at ``var_floor`` and is the observation noise σ²_obs of eqs. 10–11.
     * the posterior over the category mean, by :func:`gaussian_posterior` from the base prior
       ``N(prior_mean, prior_var)``. With ``decay < 1`` the data's weight ``n_k`` is forgotten
       before each new pair, which inflates the posterior variance the next update starts from,
-      so it never collapses.
+      so it never collapses; as ``n_k -> 0`` the belief returns smoothly to the prior (nothing is
+      divided by a vanishing ``n_k``).
     * the prior handed to algorithms: the posterior predictive ``N(μ_post, σ²_post + s²_k)``.
       A variance over the mean alone would shrink to zero and remove all exploration.
 
     Example:
         >>> b = GaussianBelief(n_categories=1, action_dim=1, prior_var=1.0, var_floor=1e-3)
-        >>> b.update(np.array([0, 0]), np.array([[1.0], [3.0]]))
+        >>> b.update(np.array([0, 0]), np.array([[1.0], [2.0]]))
         >>> mean, var = b.prior(np.array([0]))
         >>> round(float(mean[0, 0]), 4), round(float(var[0, 0]), 4)
-        (1.3333, 1.3333)
+        (1.2, 0.7)
     """
 
     def __init__(
@@ -143,12 +149,16 @@ class GaussianBelief:
         prior_var: float = 1.0,
         var_floor: float = 1e-2,
         decay: float = 1.0,
+        prior_count: float = 1.0,
     ) -> None:
         if not float(prior_var) > 0.0 or not float(var_floor) > 0.0:
             raise ValueError("prior_var and var_floor must be > 0")
+        if not float(prior_count) > 0.0:
+            raise ValueError(f"prior_count must be > 0, got {prior_count}")
         self.n_categories, self.action_dim = int(n_categories), int(action_dim)
         self.prior_mean, self.prior_var = float(prior_mean), float(prior_var)
         self.var_floor = float(var_floor)
+        self.prior_count = float(prior_count)
         self.decay = _check_decay(decay)
         k, d = self.n_categories, self.action_dim
         self.n = np.zeros(k, dtype=np.float64)
@@ -181,20 +191,26 @@ class GaussianBelief:
         self._stacked = None
 
     def within_variance(self) -> np.ndarray:
-        """(K, D) s²_k, the floored within-category action variance (prior_var where unseen)."""
+        """(K, D) s²_k: ``(ν₀·prior_var + M2_k) / (ν₀ + n_k)``, floored at ``var_floor``."""
         n = self.n[:, None]
-        safe = np.maximum(n, 1e-12)
-        mean = self.sum / safe
-        var = np.where(n > 0, self.sum_sq / safe - mean * mean, self.prior_var)
+        # sum²/n written as sum·mean with mean = sum/n: 0 when n is 0, finite however small n is
+        # (sum shrinks with n under forgetting).
+        mean = np.divide(self.sum, n, out=np.zeros_like(self.sum), where=n > 0)
+        m2 = np.maximum(self.sum_sq - self.sum * mean, 0.0)
+        var = (self.prior_count * self.prior_var + m2) / (self.prior_count + n)
         return np.maximum(var, self.var_floor)
 
     def posterior(self) -> tuple[np.ndarray, np.ndarray]:
-        """(K, D) mean and variance of the posterior over each category's mean action."""
+        """(K, D) mean and variance of the posterior over each category's mean action.
+
+        Eqs. 10–11 with ``n_k`` observations of mean ``sum_k / n_k``; written with ``sum_k``
+        directly (``n·x̄ = sum``), so no division by ``n_k`` is needed.
+        """
         n = self.n[:, None]
-        obs_mean = self.sum / np.maximum(n, 1e-12)
-        return gaussian_posterior(
-            self.prior_mean, self.prior_var, obs_mean, self.within_variance(), n
-        )
+        noise = self.within_variance()
+        var = 1.0 / (1.0 / self.prior_var + n / noise)
+        mean = var * (self.prior_mean / self.prior_var + self.sum / noise)
+        return mean, var
 
     def table(self) -> tuple[np.ndarray, np.ndarray]:
         """(K, D) float32 predictive mean and variance (cached until the next update)."""

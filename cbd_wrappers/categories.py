@@ -8,9 +8,8 @@ from typing import Any
 import numpy as np
 from sklearn.cluster import MiniBatchKMeans
 
-from cbd_wrappers.features import RunningNormalizer, StatefulFeaturizer, batch_length
-
-_REFIT_SAMPLE = 2_048
+from cbd_wrappers.features import StatefulFeaturizer
+from cbd_wrappers.threads import ThreadLimit
 
 
 class OnlineKMeans:
@@ -19,9 +18,11 @@ class OnlineKMeans:
     * Before the first fit every point is in category 0.
     * The first fit runs scikit-learn's ``MiniBatchKMeans`` on the warm-up features.
     * Each refit is one weighted ``partial_fit`` step that starts from the current centroids, with
-      each old centroid entered as a pseudo-point weighted by its (capped) count. A centroid lies
-      in its own cell, so the step moves every centroid towards the mean of its own recent
-      points, and category ``k`` stays category ``k``.
+      each old centroid entered as a pseudo-point weighted by its count capped at ``memory``.
+      A centroid lies in its own cell, so the step moves every centroid towards the mean of its
+      own recent points, and category ``k`` stays category ``k``: with ``n_k`` recent points of
+      mean ``x̄_k``, ``c_k`` moves by the fraction ``n_k / (min(w_k, memory) + n_k)`` of the way
+      to ``x̄_k``.
     * With fewer distinct points than categories, the distinct points become the centroids, and
       the spare categories duplicate the first one, so they stay empty.
 
@@ -35,12 +36,19 @@ class OnlineKMeans:
         True
     """
 
-    def __init__(self, n_categories: int, seed: int = 0, memory: float = 10_000.0) -> None:
+    def __init__(
+        self,
+        n_categories: int,
+        seed: int = 0,
+        memory: float = 10_000.0,
+        threads: ThreadLimit | None = None,
+    ) -> None:
         if int(n_categories) < 1:
             raise ValueError(f"n_categories must be >= 1, got {n_categories}")
         self.n_categories = int(n_categories)
         self.seed = int(seed)
         self.memory = float(memory)
+        self.threads = threads or ThreadLimit()
         self.centroids: np.ndarray | None = None
         self.weights = np.zeros(self.n_categories, dtype=np.float64)
         self.n_fits = 0
@@ -57,14 +65,19 @@ class OnlineKMeans:
         """
         if self.centroids is None:
             return np.zeros(len(features), dtype=np.int64)
-        scores = features @ self._neg2_ct
+        with self.threads.scope(features.size * self.n_categories):
+            scores = features @ self._neg2_ct
         scores += self._c_sq
         return scores.argmin(axis=1)
 
-    def fused(self, a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def fused(self, linear: tuple[np.ndarray, np.ndarray] | None) -> tuple[np.ndarray, np.ndarray]:
         """Scores for inputs ``z`` whose features are ``z @ a + b``: ``(W, c)`` with
-        ``argmin(z @ W + c) == assign(z @ a + b)``, one product instead of two."""
+        ``argmin(z @ W + c) == assign(z @ a + b)``, one product instead of two. ``linear=None``
+        (features are ``z``) gives :meth:`assign`'s own ``(-2 Cᵀ, |c|²)``."""
         assert self.centroids is not None
+        if linear is None:
+            return self._neg2_ct, self._c_sq
+        a, b = linear
         neg2_ct = self._neg2_ct.astype(np.float64)
         w = np.ascontiguousarray(np.asarray(a, dtype=np.float64) @ neg2_ct)
         return w, np.asarray(b, dtype=np.float64) @ neg2_ct + self._c_sq
@@ -90,7 +103,8 @@ class OnlineKMeans:
                 batch_size=min(len(features), 1024),
                 reassignment_ratio=0.0,
             )
-            km.fit(features)
+            with self.threads.fit_scope():
+                km.fit(features)
             centroids = km.cluster_centers_
         self._set_centroids(centroids)
         self.weights = np.bincount(self.assign(features), minlength=self.n_categories).astype(
@@ -98,24 +112,33 @@ class OnlineKMeans:
         )
         self.n_fits = 1
 
-    def refit(self, features: np.ndarray) -> None:
+    def refit(self, features: np.ndarray, categories: np.ndarray | None = None) -> None:
         """One identity-preserving, weighted k-means (Lloyd) step on recent features.
 
         Each centroid moves to the weighted mean of itself (weight: its count, capped at
-        ``memory``) and the recent points in its cell: ``c_k <- (w_k c_k + Σ x_i) / (w_k + n_k)``.
-        This is the mini-batch k-means update (scikit-learn's ``partial_fit`` with those sample
-        weights computes the same), written in numpy because scikit-learn's per-call overhead
-        (input validation, thread-pool set-up) costs tens of milliseconds here, against well
-        under one for the step itself.
+        ``memory``) and the recent points in its cell: ``c_k <- (w_k c_k + Σ x_i) / (w_k + n_k)``,
+        every recent point counted once. This is the mini-batch k-means update (scikit-learn's
+        ``partial_fit`` with those sample weights computes the same), written in numpy because
+        scikit-learn's per-call overhead (input validation, thread-pool set-up) costs tens of
+        milliseconds here, against well under one for the step itself.
+
+        ``categories`` are the cells of the points when they were categorised; the centroids do
+        not move between refits, so they are the assignment under the current centroids, and
+        passing them saves assigning again. Without them the points are assigned here.
         """
         if self.centroids is None:
             self.fit(features)
             return
         features = np.ascontiguousarray(features, dtype=np.float32)
-        k = self.assign(features)
+        k = self.assign(features) if categories is None else np.asarray(categories, np.int64)
         n = np.bincount(k, minlength=self.n_categories).astype(np.float64)
+        # Per-category sums without np.add.at or a BLAS product: sort by category, reduce runs.
+        order = np.argsort(k, kind="stable")
+        starts = np.flatnonzero(n)
+        offsets = np.concatenate([[0], np.cumsum(n)[:-1]]).astype(np.int64)[starts]
         sums = np.zeros((self.n_categories, features.shape[1]), dtype=np.float64)
-        np.add.at(sums, k, features.astype(np.float64))
+        if len(k):
+            sums[starts] = np.add.reduceat(features[order].astype(np.float64), offsets, axis=0)
         anchor = np.minimum(self.weights, self.memory)
         total = anchor + n
         moved = total > 0
@@ -159,14 +182,23 @@ class OnlineKMeans:
 class ConceptualCategories:
     """CCF: featurise observations, cluster them, and keep per-category statistics.
 
-    * Until ``warmup`` observations have been seen, every observation is in category 0 and the
-      featuriser learns its statistics. The warm-up observations are held (a bounded buffer).
+    One observation takes one way through: :meth:`encode` validates and categorises it once,
+    giving its featuriser input ``z`` (see :mod:`cbd_wrappers.features`) and its category;
+    ``(z, category)`` then travel with the observation's action until :meth:`credit` credits
+    them, so the category learnt from is the one that was reported, even if a refit happened in
+    between. :meth:`update` is the two in a row, for a batch of observations alone.
+
+    * Until ``warmup`` observations have been credited, every observation is in category 0 (its
+      category is reported as 0 and is held as ``-1``, "not categorised yet") and the featuriser
+      learns its statistics. The warm-up rows are held, with whatever travels with them (the
+      store's actions), in one bounded buffer.
     * At the first fit the featuriser is frozen, k-means is fitted on the warm-up features, and
-      :meth:`update` returns the real categories of all the held observations, so the caller can
-      credit their actions.
+      :meth:`credit` returns the real categories of all the held rows and their payload, so the
+      caller can credit their actions. Rows categorised before the fit and credited after it are
+      categorised then, once.
     * After that, every ``refit_every`` observations the centroids take one identity-preserving
-      step on a ring buffer of the last ``min(refit_every, buffer_size)`` features. Memory is
-      bounded and does not grow with the number of steps.
+      step on a ring buffer of the last ``min(refit_every, buffer_size)`` features and their
+      credited categories. Memory is bounded and does not grow with the number of steps.
     * It counts the observations credited to each category. :meth:`statistics` gives the semantic
       radius (the max and mean distance to the centroid, Def. 4.4(2)) and the per-feature spread
       (Def. 4.4(3)) over the ring buffer, i.e. the recent observations, under the current
@@ -188,13 +220,18 @@ class ConceptualCategories:
         refit_every: int = 10_000,
         seed: int = 0,
         buffer_size: int = 10_000,
+        threads: ThreadLimit | None = None,
     ) -> None:
         if int(warmup) < int(n_categories):
             raise ValueError(f"warmup ({warmup}) must be >= n_categories ({n_categories})")
         if int(refit_every) < 1:
             raise ValueError(f"refit_every must be >= 1, got {refit_every}")
+        self.threads = threads or ThreadLimit()
         self.kmeans = OnlineKMeans(
-            n_categories, seed=seed, memory=float(min(refit_every, buffer_size))
+            n_categories,
+            seed=seed,
+            memory=float(min(refit_every, buffer_size)),
+            threads=self.threads,
         )
         self.n_categories = int(n_categories)
         self.featurizer = featurizer
@@ -203,15 +240,15 @@ class ConceptualCategories:
         self.buffer_size = max(1, min(int(buffer_size), self.refit_every))
         self.n_seen = 0
         self.counts = np.zeros(self.n_categories, dtype=np.int64)
-        self._pending: list[np.ndarray] = []
+        self._pending: list[np.ndarray] = []  # held warm-up rows z
+        self._pending_payload: list[Any] = []  # what travels with them (e.g. actions)
         self._ring: np.ndarray | None = None
+        self._ring_k = np.zeros(self.buffer_size, dtype=np.int64)
         self._ring_pos = 0
         self._ring_full = False
         self._since_refit = 0
-        self._fused: tuple[np.ndarray, np.ndarray] | None = None
-        self._linear: tuple[np.ndarray, np.ndarray] | None = None
-        self._flat_input = False
-        self._fused_at = -1
+        self._scores: tuple[np.ndarray, np.ndarray] | None = None
+        self._scores_at = -1
 
     @property
     def fitted(self) -> bool:
@@ -224,127 +261,130 @@ class ConceptualCategories:
     def featurize(self, obs: Any) -> np.ndarray:
         return np.ascontiguousarray(self.featurizer(obs), dtype=np.float32)
 
-    def categorize(self, obs: Any) -> np.ndarray:
-        """(B, ...) observations -> (B,) int64 categories. Changes nothing."""
-        if not self.fitted:
-            return np.zeros(batch_length(obs), dtype=np.int64)
-        return self._assign(obs)
+    # ------------------------------------------------------------------ the one way through
+    def encode(self, obs: Any) -> tuple[np.ndarray, np.ndarray]:
+        """Categorise a batch once: ``(z, k)``, ``z`` the featuriser input rows (B, p) and ``k``
+        the (B,) int64 categories, ``-1`` before the first fit. Changes nothing.
 
-    def categorize_one(self, obs: np.ndarray) -> int | None:
-        """Category of one unbatched observation through the fused scores; ``None`` when there is
-        no fused path (not fitted yet, or a non-linear featuriser). Raises ``ValueError`` for a
-        NaN or inf observation: any non-finite input makes some score non-finite, and argmin
-        then lands on a non-finite score, so checking that one score is enough."""
-        fused = self._fused if self._fused_at == self.kmeans.n_fits else self._fused_scores()
-        if fused is None:  # also the case before the first fit
-            return None
-        w, c = fused
-        z = obs if obs.ndim == 1 and self._flat_input else self.featurizer.pre(obs[None])[0]
-        scores = z @ w
-        scores += c
-        k = int(scores.argmin())
-        if not math.isfinite(scores[k]):
-            raise ValueError("observations contain NaN or inf")
-        return k
-
-    def _fused_scores(self) -> tuple[np.ndarray, np.ndarray] | None:
-        if self._fused_at != self.kmeans.n_fits:
-            linear = getattr(self.featurizer, "linear", None)
-            fitted = self.kmeans.centroids is not None
-            self._linear = linear() if linear and fitted else None
-            # A normaliser's input is the observation itself: skip the reshapes on the hot path.
-            self._flat_input = isinstance(self.featurizer, RunningNormalizer)
-            self._fused = self.kmeans.fused(*self._linear) if self._linear else None
-            self._fused_at = self.kmeans.n_fits
-        return self._fused
-
-    def _assign(self, obs: Any) -> np.ndarray:
-        return self._featurize_and_assign(obs, need_features=False)[1]
-
-    def _featurize_and_assign(
-        self, obs: Any, need_features: bool = True
-    ) -> tuple[np.ndarray | None, np.ndarray]:
-        # A linear featuriser is folded into the centroid scores (computed once per fit), so the
-        # hot path is one matrix product and an argmin. Every assignment after the first fit goes
-        # through here, so categorize() and update() always agree; the featuriser's input (e.g.
-        # the pooled frames) is computed once and serves both the features and the scores.
-        fused = self._fused_scores()
-        if fused is None:
-            features = self.featurize(obs)
-            return features, self.kmeans.assign(features)
+        Raises ``ValueError`` for NaN or inf observations. After the first fit this costs no
+        pass of its own: a non-finite input makes every one of its row's scores non-finite.
+        """
         z = self.featurizer.pre(obs)
-        w, c = fused
-        scores = z @ w
+        scores = self._score(z)
+        if scores is None:
+            if z.dtype.kind == "f" and not np.isfinite(z).all():
+                raise ValueError("observations contain NaN or inf")
+            return z, np.full(len(z), -1, dtype=np.int64)
+        k = scores.argmin(axis=1)
+        if len(k) and not math.isfinite(scores.min()):
+            if z.dtype.kind == "f" and not np.isfinite(z).all():
+                raise ValueError("observations contain NaN or inf")
+            raise ValueError("observations are too large: their category scores overflow")
+        return z, k
+
+    def _score(self, z: np.ndarray) -> np.ndarray | None:
+        """(B, K) scores whose row-wise argmin is the nearest centroid; ``None`` before a fit."""
+        if self._scores_at != self.kmeans.n_fits:
+            fitted = self.kmeans.centroids is not None
+            self._scores = self.kmeans.fused(self.featurizer.linear()) if fitted else None
+            self._scores_at = self.kmeans.n_fits
+        if self._scores is None:
+            return None
+        w, c = self._scores
+        with self.threads.scope(z.size * self.n_categories):
+            scores = z @ w
         scores += c
-        features = None
-        if need_features:
-            a, b = self._linear
-            features = np.ascontiguousarray(z @ a + b, dtype=np.float32)
-        return features, scores.argmin(axis=1)
+        return scores
+
+    def categorize(self, obs: Any) -> np.ndarray:
+        """(B, ...) observations -> (B,) int64 categories (0 before the first fit). Changes
+        nothing."""
+        return np.maximum(self.encode(obs)[1], 0)
+
+    def credit(self, z: np.ndarray, k: np.ndarray, payload: Any = None) -> tuple[np.ndarray, Any]:
+        """Learn from rows :meth:`encode` produced; return ``(categories, payload)`` credited now.
+
+        That is nothing during warm-up (the rows and their ``payload``, a batch-aligned array,
+        are held), all the held rows plus these at the first fit (in order), and these rows with
+        their own categories afterwards. Rows categorised before the first fit (``k == -1``) and
+        credited after it are categorised here, once.
+        """
+        n = len(z)
+        if not self.fitted:
+            self._pending.append(np.array(z, copy=True))
+            if payload is not None:
+                self._pending_payload.append(np.array(payload, copy=True))
+            if not getattr(self.featurizer, "stateless", True):
+                self.featurizer.update(z)
+            self.n_seen += n
+            if self.n_pending < self.warmup:
+                return np.zeros(0, dtype=np.int64), None
+            return self._first_fit()
+        if n and k.min() < 0:
+            late = k < 0
+            scores = self._score(z[late])
+            assert scores is not None
+            k = k.copy()
+            k[late] = scores.argmin(axis=1)
+        self.n_seen += n
+        self._credit(self._features(z), k)
+        return k, payload
 
     def update(self, obs: Any) -> np.ndarray:
-        """Learn from a batch; return the categories of the observations credited by this call.
+        """Encode and credit a batch; return the categories credited by this call (see
+        :meth:`credit`)."""
+        return self.credit(*self.encode(obs))[0]
 
-        That is an empty array during warm-up, all the held observations plus this batch (in
-        order) at the first fit, and this batch's categories afterwards.
-        """
-        n = batch_length(obs)
-        if not self.fitted:
-            stateless = getattr(self.featurizer, "stateless", True)
-            # Featurise before touching any state, so a featuriser error changes nothing.
-            held = self.featurize(obs) if stateless else np.array(obs, copy=True)
-            if not stateless:
-                self.featurizer.update(obs)
-            self.n_seen += n
-            self._pending.append(held)
-            if self.n_pending < self.warmup:
-                return np.zeros(0, dtype=np.int64)
-            return self._first_fit(stateless)
-        features, k = self._featurize_and_assign(obs)
-        assert features is not None
-        self.n_seen += n
-        self._credit(features, k)
-        self._since_refit += n
-        if self._since_refit >= self.refit_every:
-            recent = self._ring_contents()
-            # An evenly strided subsample is plenty for one k-means step, and keeps a refit to a
-            # few milliseconds however large the buffer is.
-            self.kmeans.refit(recent[:: max(1, len(recent) // _REFIT_SAMPLE)])
-            self._since_refit = 0
-        return k
+    def _features(self, z: np.ndarray) -> np.ndarray:
+        with self.threads.scope(z.size * max(1, getattr(self.featurizer, "dim", 1))):
+            return np.ascontiguousarray(self.featurizer.from_pre(z), dtype=np.float32)
 
-    def _first_fit(self, stateless: bool) -> np.ndarray:
+    def _first_fit(self) -> tuple[np.ndarray, Any]:
         self.featurizer.freeze()
         held = np.concatenate(self._pending, axis=0)
-        features = held if stateless else self.featurize(held)
-        self._pending = []
+        payload = np.concatenate(self._pending_payload, axis=0) if self._pending_payload else None
+        self._pending, self._pending_payload = [], []
+        features = self._features(held)
         self.kmeans.fit(features)
-        k = self.kmeans.assign(features) if stateless else self._assign(held)
-        self._credit(features, k)
-        return k
+        k = self.kmeans.assign(features)
+        self._credit(features, k, count=False)  # the fit itself is this data's k-means step
+        return k, payload
 
-    def _credit(self, features: np.ndarray, k: np.ndarray) -> None:
-        if len(k) == 1:
+    def _credit(self, features: np.ndarray, k: np.ndarray, count: bool = True) -> None:
+        n = len(k)
+        if n == 1:
             self.counts[k[0]] += 1
         else:
             self.counts += np.bincount(k, minlength=self.n_categories)
-        self._push_ring(features)
+        self._push_ring(features, k)
+        if not count:
+            return
+        self._since_refit += n
+        if self._since_refit >= self.refit_every:
+            recent, recent_k = self._ring_contents()
+            with self.threads.scope(recent.size):
+                self.kmeans.refit(recent, recent_k)
+            self._since_refit = 0
 
-    def _push_ring(self, features: np.ndarray) -> None:
+    def _push_ring(self, features: np.ndarray, k: np.ndarray) -> None:
         cap = self.buffer_size
         if self._ring is None:
             self._ring = np.zeros((cap, features.shape[1]), dtype=np.float32)
-        features = features[-cap:]
+        features, k = features[-cap:], k[-cap:]
         n, pos = len(features), self._ring_pos
         head = min(n, cap - pos)
         self._ring[pos : pos + head] = features[:head]
         self._ring[: n - head] = features[head:]
+        self._ring_k[pos : pos + head] = k[:head]
+        self._ring_k[: n - head] = k[head:]
         self._ring_full = self._ring_full or pos + n >= cap
         self._ring_pos = (pos + n) % cap
 
-    def _ring_contents(self) -> np.ndarray:
+    def _ring_contents(self) -> tuple[np.ndarray, np.ndarray]:
         assert self._ring is not None
-        return self._ring if self._ring_full else self._ring[: self._ring_pos]
+        if self._ring_full:
+            return self._ring, self._ring_k
+        return self._ring[: self._ring_pos], self._ring_k[: self._ring_pos]
 
     def statistics(self) -> dict[str, np.ndarray]:
         """(K,) ``radius_max``, ``radius_mean`` and ``feature_spread`` of the recent observations.
@@ -356,17 +396,19 @@ class ConceptualCategories:
         zeros = {name: np.zeros(kk) for name in ("radius_max", "radius_mean", "feature_spread")}
         if self._ring is None or not self.fitted:
             return zeros
-        x = self._ring_contents().astype(np.float64)
-        k = self.kmeans.assign(x.astype(np.float32))
-        dist = self.kmeans.distance_to(x.astype(np.float32), k).astype(np.float64)
+        ring = self._ring_contents()[0]
+        x = ring.astype(np.float64)
+        k = self.kmeans.assign(ring)
+        dist = self.kmeans.distance_to(ring, k).astype(np.float64)
         n = np.bincount(k, minlength=kk)
         safe = np.maximum(n, 1)
         radius_max = np.zeros(kk)
         np.maximum.at(radius_max, k, dist)
         onehot = np.zeros((len(k), kk))
         onehot[np.arange(len(k)), k] = 1.0
-        mean = onehot.T @ x / safe[:, None]
-        var = np.maximum(onehot.T @ (x * x) / safe[:, None] - mean * mean, 0.0)
+        with self.threads.scope(x.size * kk):
+            mean = onehot.T @ x / safe[:, None]
+            var = np.maximum(onehot.T @ (x * x) / safe[:, None] - mean * mean, 0.0)
         return {
             "radius_max": radius_max,
             "radius_mean": np.bincount(k, weights=dist, minlength=kk) / safe,
@@ -391,9 +433,21 @@ class ConceptualCategories:
             state["pending"] = np.concatenate(self._pending, axis=0)
         if self._ring is not None:
             state["ring"] = self._ring
+            state["ring_k"] = self._ring_k
         return state
 
-    def load_state_dict(self, state: dict[str, np.ndarray]) -> None:
+    def pending_payload(self) -> np.ndarray | None:
+        """The payload held with the warm-up rows (concatenated), or ``None``."""
+        if not self._pending_payload:
+            return None
+        return np.concatenate(self._pending_payload, axis=0)
+
+    def load_state_dict(self, state: dict[str, np.ndarray], payload: Any = None) -> None:
+        """Restore :meth:`state_dict`; ``payload`` is what was held with the warm-up rows.
+
+        A file of format 1 held raw observations in ``pending`` and no ``ring_k``: the rows are
+        passed through the featuriser's stateless part and the ring is assigned to the centroids.
+        """
         counts = np.asarray(state["counts"])
         if counts.shape != (self.n_categories,) or (counts < 0).any():
             raise ValueError(f"category counts have shape {counts.shape} or are negative")
@@ -403,16 +457,31 @@ class ConceptualCategories:
             raise ValueError(
                 f"ring buffer has shape {ring.shape}, expected ({self.buffer_size}, d)"
             )
+        pending = np.array(state["pending"]) if "pending" in state else None
+        if payload is not None and (pending is None or len(payload) != len(pending)):
+            raise ValueError("the held warm-up rows and their payload disagree in length")
         self.featurizer.load_state_dict(_prefixed(state, "featurizer."))
         self.kmeans.load_state_dict(_prefixed(state, "kmeans."), dim)
+        if ring is not None:
+            if "ring_k" in state:
+                ring_k = np.array(state["ring_k"], dtype=np.int64)
+                if (
+                    ring_k.shape != (self.buffer_size,)
+                    or ((ring_k < 0) | (ring_k >= self.n_categories)).any()
+                ):
+                    raise ValueError("ring categories have the wrong shape or are out of range")
+            else:
+                ring_k = self.kmeans.assign(ring)
+            self._ring_k = ring_k
         self.counts = counts.astype(np.int64)
         self.n_seen = int(state["n_seen"])
         self._since_refit = int(state["since_refit"])
         self._ring_pos = int(state["ring_pos"])
         self._ring_full = bool(state["ring_full"])
-        self._pending = [np.array(state["pending"])] if "pending" in state else []
+        self._pending = [] if pending is None else [pending]
+        self._pending_payload = [] if payload is None else [np.asarray(payload)]
         self._ring = ring
-        self._fused_at = -1
+        self._scores_at = -1
 
 
 def _prefixed(state: dict[str, np.ndarray], prefix: str) -> dict[str, np.ndarray]:

@@ -4,6 +4,13 @@ Every featuriser is a callable ``obs_batch -> (B, d) float32``.  The built-in on
 ``update(obs_batch)`` (learn running statistics), ``freeze()``, and ``state_dict()`` /
 ``load_state_dict()`` made only of numpy arrays, so a :class:`~cbd_wrappers.store.BeliefStore`
 can persist them without pickle.  A custom featuriser may be any plain callable.
+
+Each built-in featuriser is split in two, ``self(obs) == self.from_pre(self.pre(obs))``:
+
+* ``pre(obs)``: the stateless part (flatten, pool, one-hot, or the whole custom callable). Its
+  rows ``z`` are what travels with an observation from its categorisation to its credit.
+* ``from_pre(z)``: the rest, an affine map ``z @ A + b`` given by ``linear()`` (``None`` when it
+  is the identity), so the nearest-centroid scores can be folded into one product on ``z``.
 """
 
 from __future__ import annotations
@@ -41,6 +48,12 @@ class StatefulFeaturizer(Protocol):
 
     def __call__(self, obs: np.ndarray) -> np.ndarray: ...
 
+    def pre(self, obs: Any) -> np.ndarray: ...
+
+    def from_pre(self, z: np.ndarray) -> np.ndarray: ...
+
+    def linear(self) -> tuple[np.ndarray, np.ndarray] | None: ...
+
     def update(self, obs: np.ndarray) -> None: ...
 
     def freeze(self) -> None: ...
@@ -56,16 +69,30 @@ class RunningNormalizer:
     The statistics are learnt until :meth:`freeze` is called.  The store freezes them at the first
     k-means fit, so that the feature space the centroids live in never moves under them.
 
+    A (near-)constant dimension has no spread to standardise by: ``1/sqrt(var + eps)`` would be
+    about ``1e4``, and once the statistics are frozen a tiny later wiggle in that dimension would
+    outweigh every other one.  A dimension whose standard deviation is below ``rel_tol`` times
+    the median standard deviation of the other dimensions is therefore scaled as a typical
+    dimension is (by ``1 / median std``; by 1 when every dimension is constant). The featuriser
+    stays affine.
+
     Example:
         >>> f = RunningNormalizer((3,))
         >>> f.update(np.array([[0.0, 1.0, 2.0], [2.0, 3.0, 4.0]]))
         >>> f(np.array([[1.0, 2.0, 3.0]])).round(3).tolist()
         [[0.0, 0.0, 0.0]]
+        >>> g = RunningNormalizer((2,))
+        >>> g.update(np.array([[0.0, 5.0], [4.0, 5.0]]))  # dimension 1 is constant
+        >>> g(np.array([[2.0, 5.5]])).round(3).tolist()
+        [[0.0, 0.25]]
     """
 
-    def __init__(self, shape: tuple[int, ...], epsilon: float = 1e-8) -> None:
+    def __init__(
+        self, shape: tuple[int, ...], epsilon: float = 1e-8, rel_tol: float = 1e-3
+    ) -> None:
         self.dim = int(np.prod(shape)) if len(shape) else 1
         self.epsilon = epsilon
+        self.rel_tol = float(rel_tol)
         self.mean = np.zeros(self.dim, dtype=np.float64)
         self.var = np.ones(self.dim, dtype=np.float64)
         self.count = 0.0
@@ -73,9 +100,18 @@ class RunningNormalizer:
         self.stateless = False
         self._refresh()
 
+    def scale(self) -> np.ndarray:
+        """(d,) float64 multipliers: ``1/std``, or the neutral ``1/median std`` where constant."""
+        std = np.sqrt(np.maximum(self.var, 0.0))
+        # A spread below float rounding of the values is no spread at all.
+        live = std > 1e-12 * np.maximum(1.0, np.abs(self.mean))
+        reference = float(np.median(std[live])) if live.any() else 1.0
+        degenerate = std < self.rel_tol * reference
+        return np.where(degenerate, 1.0 / reference, 1.0 / np.sqrt(self.var + self.epsilon))
+
     def _refresh(self) -> None:
         self._mean32 = self.mean.astype(np.float32)
-        self._inv_std32 = (1.0 / np.sqrt(self.var + self.epsilon)).astype(np.float32)
+        self._inv_std32 = self.scale().astype(np.float32)
 
     def update(self, obs: np.ndarray) -> None:
         if self.frozen:
@@ -97,13 +133,17 @@ class RunningNormalizer:
         self.frozen = True
 
     def __call__(self, obs: np.ndarray) -> np.ndarray:
-        # No clipping: it would break the affine form that linear() exposes, and k-means does not
-        # need it (an outlier is still assigned to its nearest centroid).
-        return (self.pre(obs) - self._mean32) * self._inv_std32
+        return self.from_pre(self.pre(obs))
 
     def pre(self, obs: np.ndarray) -> np.ndarray:
         """The input of the affine part: the flattened batch (in its own float dtype)."""
         return obs.reshape(len(obs), -1)
+
+    def from_pre(self, z: np.ndarray) -> np.ndarray:
+        """(B, d) flattened observations -> (B, d) float32 standardised features."""
+        # No clipping: it would break the affine form that linear() exposes, and k-means does not
+        # need it (an outlier is still assigned to its nearest centroid).
+        return (z - self._mean32) * self._inv_std32
 
     def linear(self) -> tuple[np.ndarray, np.ndarray]:
         """``(A, b)`` with ``self(obs) == self.pre(obs) @ A + b``."""
@@ -121,6 +161,8 @@ class RunningNormalizer:
         mean, var = np.asarray(state["mean"], np.float64), np.asarray(state["var"], np.float64)
         if mean.shape != (self.dim,) or var.shape != (self.dim,):
             raise ValueError(f"normaliser state has shape {mean.shape}, expected ({self.dim},)")
+        if not (np.isfinite(mean).all() and np.isfinite(var).all()) or (var < 0).any():
+            raise ValueError("normaliser state must be finite with a non-negative variance")
         self.mean, self.var = mean.copy(), var.copy()
         self.count = float(state["count"])
         self.frozen = bool(state["frozen"])
@@ -178,11 +220,15 @@ class PixelFeaturizer:
         return x.mean(axis=(3, 5), dtype=np.float32).reshape(b, -1) * np.float32(self.scale)
 
     def __call__(self, obs: np.ndarray) -> np.ndarray:
-        return self.pool(obs) @ self.components
+        return self.from_pre(self.pool(obs))
 
     def pre(self, obs: np.ndarray) -> np.ndarray:
         """The input of the linear part: the pooled frames."""
         return self.pool(obs)
+
+    def from_pre(self, z: np.ndarray) -> np.ndarray:
+        """(B, pooled_dim) pooled frames -> (B, dim) projected features."""
+        return z @ self.components
 
     def linear(self) -> tuple[np.ndarray, np.ndarray]:
         """``(A, b)`` with ``self(obs) == self.pre(obs) @ A + b``."""
@@ -209,23 +255,68 @@ class PixelFeaturizer:
 class OneHotFeaturizer:
     """One-hot encode ``Discrete`` or ``MultiDiscrete`` observations (concatenated per factor).
 
+    Factor ``i`` takes the values ``start[i] .. start[i] + nvec[i] - 1``, as in Gymnasium's
+    ``Discrete(n, start=s)`` and ``MultiDiscrete(nvec, start=...)``; :meth:`from_space` reads both
+    from the space. A value outside its range raises ``ValueError`` (it would otherwise land on
+    another value's, or another factor's, column).
+
     Example:
         >>> OneHotFeaturizer([3])(np.array([0, 2])).tolist()
+        [[1.0, 0.0, 0.0], [0.0, 0.0, 1.0]]
+        >>> from gymnasium import spaces
+        >>> OneHotFeaturizer.from_space(spaces.Discrete(3, start=-1))(np.array([-1, 1])).tolist()
         [[1.0, 0.0, 0.0], [0.0, 0.0, 1.0]]
     """
 
     def __init__(self, nvec: list[int] | np.ndarray, start: list[int] | np.ndarray | None = None):
         self.nvec = np.asarray(nvec, dtype=np.int64).reshape(-1)
-        self.start = np.zeros_like(self.nvec) if start is None else np.asarray(start).reshape(-1)
-        self._offsets = np.concatenate([[0], np.cumsum(self.nvec)[:-1]])
+        self.start = (
+            np.zeros_like(self.nvec)
+            if start is None
+            else np.broadcast_to(np.asarray(start, dtype=np.int64).reshape(-1), self.nvec.shape)
+        )
+        self._offsets = np.concatenate([[0], np.cumsum(self.nvec)[:-1]]) - self.start
         self.dim = int(self.nvec.sum())
         self.stateless = True
 
+    @classmethod
+    def from_space(cls, space: spaces.Discrete | spaces.MultiDiscrete) -> OneHotFeaturizer:
+        """The one-hot featuriser of a ``Discrete`` or ``MultiDiscrete`` space, with its start."""
+        if isinstance(space, spaces.Discrete):
+            return cls([int(space.n)], [int(space.start)])
+        if isinstance(space, spaces.MultiDiscrete):
+            return cls(space.nvec, getattr(space, "start", None))
+        raise TypeError(f"one-hot features need a Discrete or MultiDiscrete space, got {space}")
+
     def __call__(self, obs: np.ndarray) -> np.ndarray:
-        idx = np.asarray(obs, dtype=np.int64).reshape(len(obs), -1) - self.start + self._offsets
-        out = np.zeros((len(obs), self.dim), dtype=np.float32)
-        np.put_along_axis(out, idx, 1.0, axis=1)
+        return self.pre(obs)
+
+    def pre(self, obs: Any) -> np.ndarray:
+        """(B,) or (B, factors) integer observations -> (B, dim) float32 one-hot rows."""
+        x = np.asarray(obs)
+        n = len(x)
+        values = x.astype(np.int64).reshape(n, -1)
+        if values.shape[1] != len(self.nvec):
+            raise ValueError(
+                f"observations have {values.shape[1]} factors, expected {self.nvec.size}"
+            )
+        rel = values - self.start
+        if n and ((rel < 0).any() or (rel >= self.nvec).any()):
+            raise ValueError(
+                f"observations out of range: factor values must lie in [start, start + n) with "
+                f"start={self.start.tolist()}, n={self.nvec.tolist()}"
+            )
+        out = np.zeros((n, self.dim), dtype=np.float32)
+        np.put_along_axis(out, values + self._offsets, 1.0, axis=1)
         return out
+
+    def from_pre(self, z: np.ndarray) -> np.ndarray:
+        """The identity: the one-hot rows are the features."""
+        return z
+
+    def linear(self) -> None:
+        """``None``: :meth:`from_pre` is the identity."""
+        return None
 
     def update(self, obs: np.ndarray) -> None:
         """Stateless."""
@@ -265,6 +356,18 @@ class CallableFeaturizer:
             raise ValueError("custom featurizer returned NaN or inf features")
         self.dim = x.shape[1]
         return x
+
+    def pre(self, obs: Any) -> np.ndarray:
+        """The whole callable (checked): a custom featuriser has no separate affine part."""
+        return self(obs)
+
+    def from_pre(self, z: np.ndarray) -> np.ndarray:
+        """The identity."""
+        return z
+
+    def linear(self) -> None:
+        """``None``: :meth:`from_pre` is the identity."""
+        return None
 
     def update(self, obs: np.ndarray) -> None:
         """A plain callable keeps no statistics."""
@@ -306,9 +409,9 @@ def make_featurizer(
         if featurizer in ("auto", "normalize"):
             return RunningNormalizer(space.shape)
     elif isinstance(space, spaces.Discrete) and featurizer in ("auto", "onehot"):
-        return OneHotFeaturizer([int(space.n)], [int(space.start)])
+        return OneHotFeaturizer.from_space(space)
     elif isinstance(space, spaces.MultiDiscrete) and featurizer in ("auto", "onehot"):
-        return OneHotFeaturizer(space.nvec, getattr(space, "start", None))
+        return OneHotFeaturizer.from_space(space)
     elif isinstance(space, spaces.MultiBinary) and featurizer in ("auto", "normalize"):
         return RunningNormalizer(tuple(np.atleast_1d(space.shape)))
     if featurizer != "auto":

@@ -10,6 +10,7 @@ from __future__ import annotations
 import json
 import operator
 import os
+import weakref
 import zipfile
 from typing import Any, BinaryIO
 
@@ -20,9 +21,12 @@ from gymnasium import spaces
 from cbd_wrappers.beliefs import FrequencyBelief, GaussianBelief
 from cbd_wrappers.categories import ConceptualCategories
 from cbd_wrappers.features import FeaturizerFn, batch_length, make_featurizer
+from cbd_wrappers.threads import DEFAULT_THREADS, ThreadLimit
 
 FORMAT = "cbd-rl/belief-store"
-FORMAT_VERSION = 1
+# 2: the held warm-up rows are featuriser inputs and the ring keeps its categories (1 still loads)
+FORMAT_VERSION = 2
+_READABLE_VERSIONS = (1, 2)
 # Keeps atanh finite at the edges of a bounded action space: |u| <= atanh(1 - 1e-6) ≈ 7.25.
 _SQUASH_EPS = 1e-6
 
@@ -37,7 +41,20 @@ class BeliefStore:
       ``(mean, var)``, each (B, D) float32, with ``var >= var_floor``.
 
     Bad input (NaN/inf, wrong shapes, out-of-range actions) raises ``ValueError`` before any state
-    changes. ``freeze()`` stops all learning, as for Gymnasium's ``NormalizeObservation``.
+    changes. ``freeze()`` stops all learning, as for Gymnasium's ``NormalizeObservation``; pairs
+    still waiting in an attached wrapper's batch are credited first.
+
+    One observation takes one way through (see :class:`ConceptualCategories`): it is validated
+    and categorised once (:meth:`encode`, or inside :meth:`observe`), and its category travels
+    with its action to the belief update. Wrappers call :meth:`encode` for the category they
+    report and :meth:`credit` later with the same rows, so nothing is categorised twice.
+
+    The store's own numpy and scikit-learn work runs on at most ``threads`` BLAS / OpenMP
+    threads (default 1; ``None`` leaves the libraries' settings alone), so that it does not
+    oversubscribe the cores beside torch (see :mod:`cbd_wrappers.threads`).
+
+    ``prior_count`` (Box actions) is the weight, in pseudo-actions, of ``prior_var`` in each
+    category's within-category action variance (see :class:`GaussianBelief`).
 
     Example:
         >>> import gymnasium as gym
@@ -66,6 +83,8 @@ class BeliefStore:
         *,
         prior_var: float = 1.0,
         var_floor: float = 1e-2,
+        prior_count: float = 1.0,
+        threads: int | None = DEFAULT_THREADS,
     ) -> None:
         self.observation_space = observation_space
         self.action_space = action_space
@@ -81,7 +100,9 @@ class BeliefStore:
             "seed": self.seed,
             "prior_var": float(prior_var),
             "var_floor": float(var_floor),
+            "prior_count": float(prior_count),
         }
+        self._threads = ThreadLimit(threads)
         self.belief: FrequencyBelief | GaussianBelief
         if isinstance(action_space, spaces.Discrete):
             self.discrete = True
@@ -106,7 +127,7 @@ class BeliefStore:
                 self._high_tol = (high + slack).tolist()
             self._action_size = int(low.size)
             self.belief = GaussianBelief(
-                self.n_categories, int(low.size), 0.0, prior_var, var_floor, decay
+                self.n_categories, int(low.size), 0.0, prior_var, var_floor, decay, prior_count
             )
         else:
             raise TypeError(
@@ -119,6 +140,7 @@ class BeliefStore:
             warmup=warmup,
             refit_every=refit_every,
             seed=self.seed,
+            threads=self._threads,
         )
         self._action_shape = tuple(action_space.shape or ())
         self._action_start = int(getattr(action_space, "start", 0))
@@ -135,9 +157,9 @@ class BeliefStore:
             )
         elif isinstance(observation_space, spaces.MultiBinary):
             self._obs_range = (0, 2)
-        self._pending_actions: list[np.ndarray] = []
         self.frozen = False
         self._torch_cache: dict[str, Any] = {}
+        self._feeders: weakref.WeakSet[Any] = weakref.WeakSet()
 
     # ------------------------------------------------------------------ properties
     @property
@@ -161,43 +183,72 @@ class BeliefStore:
         """Categories that have been credited at least one pair."""
         return int((self.ccf.counts > 0).sum())
 
+    @property
+    def threads(self) -> int | None:
+        """BLAS / OpenMP threads the store's own calls may use (``None``: no limit)."""
+        return self._threads.n_threads
+
+    @threads.setter
+    def threads(self, n_threads: int | None) -> None:
+        self._threads.n_threads = ThreadLimit(n_threads).n_threads
+
+    def attach(self, feeder: Any) -> None:
+        """Register an object whose ``flush()`` credits pairs it holds back (a wrapper's batch),
+        so that :meth:`freeze` credits them first. Held by a weak reference."""
+        self._feeders.add(feeder)
+
     def freeze(self) -> None:
-        """Stop learning: ``observe`` becomes a no-op; lookups keep working."""
+        """Stop learning: ``observe`` becomes a no-op; lookups keep working.
+
+        The pairs still waiting in the batches of attached wrappers are credited first: they were
+        executed while the store was learning.
+        """
+        for feeder in list(self._feeders):
+            feeder.flush()
         self.frozen = True
 
     def unfreeze(self) -> None:
         self.frozen = False
 
     # ------------------------------------------------------------------ core API
+    def encode(self, obs: Any) -> tuple[np.ndarray, np.ndarray]:
+        """Validate and categorise a batch once: ``(z, k)`` (see
+        :meth:`ConceptualCategories.encode`); ``k`` is ``-1`` before the first fit, where the
+        reported category is 0. Changes nothing."""
+        self._check_layout(obs)
+        return self.ccf.encode(obs)
+
     def categorize(self, obs: Any) -> np.ndarray:
         """(B, *obs_shape) observations -> (B,) int64 categories. Changes nothing."""
-        self.check_observations(obs)
-        return self.ccf.categorize(obs)
+        return np.maximum(self.encode(obs)[1], 0)
 
     def categorize_one(self, obs: Any) -> int:
-        """The category of one unbatched observation: the per-step call of the wrappers.
-
-        Same result and checks as ``categorize(obs[None])[0]``, in a few microseconds.
-        """
-        x = np.asarray(obs)
-        if x.shape == self._obs_shape and x.dtype.kind == "f":
-            k = self.ccf.categorize_one(x)
-            if k is not None:
-                return k
-        return int(self.categorize(x[None])[0])
+        """The category of one unbatched observation: ``categorize(obs[None])[0]``."""
+        return int(self.categorize(np.asarray(obs)[None])[0])
 
     def observe(self, obs: Any, actions: Any) -> None:
         """Credit a batch of executed (observation, action) pairs to their categories."""
         if self.frozen:
             return
-        n = self.check_observations(obs)
+        n = self._check_layout(obs)
         internal = self._internal(self.check_actions(actions, n))
-        credited = self.ccf.update(obs)
-        self._pending_actions.append(internal)
+        z, k = self.ccf.encode(obs)  # the last check (finite values) before any state changes
+        self._credit(z, internal, k)
+
+    def credit(self, z: np.ndarray, actions: np.ndarray, categories: np.ndarray) -> None:
+        """Credit pairs whose observations :meth:`encode` gave ``(z, categories)`` and whose
+        executed ``actions`` (env space, a batch) were already validated, e.g. by
+        :meth:`check_action` before the env stepped. Nothing is validated or categorised again:
+        the category learnt from is the one :meth:`encode` reported."""
+        if self.frozen:
+            return
+        self._credit(z, self._internal_unchecked(actions), categories)
+
+    def _credit(self, z: np.ndarray, internal: np.ndarray, k: np.ndarray) -> None:
+        credited, actions = self.ccf.credit(z, k, internal)
         if len(credited):
-            pending = np.concatenate(self._pending_actions, axis=0)
-            self._pending_actions = []
-            self.belief.update(credited, pending)
+            with self._threads.scope(len(credited) * self.n_categories * internal[0].size):
+                self.belief.update(credited, actions)
             self._torch_cache.clear()
 
     def prior(self, categories: Any) -> Any:
@@ -278,6 +329,15 @@ class BeliefStore:
     # ------------------------------------------------------------------ validation
     def check_observations(self, obs: Any) -> int:
         """Raise ``ValueError`` unless ``obs`` is a finite batch for the space; return B."""
+        n = self._check_layout(obs)
+        x = np.asarray(obs)
+        if self._featurizer_kind != "custom" and x.dtype.kind == "f" and not np.isfinite(x).all():
+            raise ValueError("observations contain NaN or inf")
+        return n
+
+    def _check_layout(self, obs: Any) -> int:
+        """:meth:`check_observations` but for finiteness, which :meth:`encode` checks on the
+        scores it computes anyway; return B."""
         if self._featurizer_kind == "custom":
             return batch_length(obs)
         x = np.asarray(obs)
@@ -288,14 +348,11 @@ class BeliefStore:
                 f"got {x.shape}; pass obs[None] for a single observation"
             )
         kind = x.dtype.kind
-        if kind == "f":
-            if not np.isfinite(x).all():
-                raise ValueError("observations contain NaN or inf")
-        elif kind not in "biu":
+        if kind not in "biuf":
             raise ValueError(f"observations must be numeric, got dtype {x.dtype}")
         if self._obs_range is not None:
             low, high = self._obs_range
-            if kind == "f" and (x != np.round(x)).any():
+            if kind == "f" and not (x == np.round(x)).all():  # NaN fails too
                 raise ValueError("discrete observations must be integers")
             if x.size and ((x < low).any() or (x >= high).any()):
                 raise ValueError(f"observations out of range for {self.observation_space}")
@@ -366,6 +423,14 @@ class BeliefStore:
                     return
         self.check_actions(np.asarray(action)[None], 1)
 
+    def _internal_unchecked(self, actions: np.ndarray) -> np.ndarray:
+        """:meth:`_internal` of env-space actions that were validated already."""
+        a = np.asarray(actions)
+        if self.discrete:
+            return a.astype(np.int64).reshape(len(a)) - self._action_start
+        flat = a.reshape(len(a), -1)
+        return self._internal(flat if not self._squash else (flat - self._bias) * self._inv_scale)
+
     def _internal(self, checked: np.ndarray) -> np.ndarray:
         """What the belief learns from: indices, or pre-squash (atanh of the unit action)."""
         if self.discrete or not self._squash:
@@ -416,8 +481,9 @@ class BeliefStore:
     def state_dict(self) -> dict[str, np.ndarray]:
         state = {f"ccf.{k}": v for k, v in self.ccf.state_dict().items()}
         state.update({f"belief.{k}": v for k, v in self.belief.state_dict().items()})
-        if self._pending_actions:
-            state["pending_actions"] = np.concatenate(self._pending_actions, axis=0)
+        held = self.ccf.pending_payload()
+        if held is not None:
+            state["pending_actions"] = held
         for name, space in (("observation", self.observation_space), ("action", self.action_space)):
             state.update({f"space.{name}.{k}": v for k, v in _space_arrays(space).items()})
         return state
@@ -459,8 +525,8 @@ class BeliefStore:
             with np.load(path, allow_pickle=False) as data:
                 arrays = {k: data[k] for k in data.files}
             meta = json.loads(str(arrays.pop("__meta__")))
-            if meta.get("format") != FORMAT or meta.get("version") != FORMAT_VERSION:
-                raise ValueError(f"not a {FORMAT} v{FORMAT_VERSION} file")
+            if meta.get("format") != FORMAT or meta.get("version") not in _READABLE_VERSIONS:
+                raise ValueError(f"not a {FORMAT} file of version {_READABLE_VERSIONS}")
             obs_space = _space_from(meta["observation_space"], arrays, "observation")
             act_space = _space_from(meta["action_space"], arrays, "action")
             config = dict(meta["config"])
@@ -489,16 +555,18 @@ class BeliefStore:
             **{k: config[k] for k in ("warmup", "refit_every", "alpha0", "decay", "seed")},
             prior_var=config["prior_var"],
             var_floor=config["var_floor"],
+            prior_count=config.get("prior_count", 1.0),
         )
         try:
-            store.ccf.load_state_dict(_unprefix(arrays, "ccf."))
+            ccf_state = _unprefix(arrays, "ccf.")
+            if ("pending" in ccf_state) != ("pending_actions" in arrays):
+                raise ValueError("pending buffers disagree")
+            if meta["version"] == 1 and "pending" in ccf_state:  # raw observations then
+                ccf_state["pending"] = store.ccf.featurizer.pre(ccf_state["pending"])
+            store.ccf.load_state_dict(ccf_state, arrays.get("pending_actions"))
             store.belief.load_state_dict(_unprefix(arrays, "belief."))
-            if "pending_actions" in arrays:
-                store._pending_actions = [arrays["pending_actions"]]
-        except (KeyError, ValueError, TypeError) as exc:
+        except (KeyError, ValueError, TypeError, IndexError) as exc:
             raise ValueError(f"corrupt belief file {_name(path)}: {exc}") from exc
-        if sum(len(a) for a in store._pending_actions) != store.ccf.n_pending:
-            raise ValueError(f"corrupt belief file {_name(path)}: pending buffers disagree")
         store.frozen = bool(meta["frozen"])
         return store
 

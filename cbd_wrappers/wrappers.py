@@ -21,74 +21,100 @@ def _make_rng(seed: int | None) -> np.random.Generator:
     )
 
 
-class _PendingPairs:
-    """Executed (observation, action) pairs waiting to be credited in one batched ``observe``.
+class _PairRows:
+    """Executed pairs waiting to be credited in one batched :meth:`BeliefStore.credit`.
 
-    Crediting pairs one at a time costs a dozen small numpy calls per step; batching them makes
-    the wrapper's cost per step a categorisation and a lookup. The beliefs lag by at most
-    ``flush_every`` pairs, which is harmless for learning; :meth:`flush` credits them now.
+    Each row holds what the store's :meth:`~BeliefStore.encode` gave for an observation (its
+    featuriser input ``z`` and its category) and, once the env has stepped, the action executed
+    in it. The observation is copied in when it is categorised, so an env that reuses its
+    observation buffer is fine, and nothing is categorised again at the credit. Crediting pairs
+    one at a time costs a dozen small numpy calls per step; batching them makes the wrapper's
+    cost per step a categorisation and a lookup. The beliefs lag by at most ``flush_every``
+    pairs, which is harmless for learning; :meth:`flush` credits them now.
+
+    Rows ``[0, n)`` are complete pairs; rows ``[n, n + width)`` are the current observations,
+    still waiting for their actions. Memory is fixed: ``flush_every + width`` rows.
     """
 
-    def __init__(self, store: BeliefStore, flush_every: int, batched: bool) -> None:
+    def __init__(self, store: BeliefStore, flush_every: int, width: int = 1) -> None:
         if int(flush_every) < 1:
             raise ValueError(f"flush_every must be >= 1, got {flush_every}")
         self.store = store
         self.flush_every = int(flush_every)
-        self.batched = batched  # rows of batches (vector envs) or single pairs
-        self._obs: list[Any] = []
-        self._actions: list[Any] = []
-        self._obs_rows: np.ndarray | None = None  # single pairs go into preallocated rows
-        self._action_rows: np.ndarray | None = None
-        self._n = 0
+        self.width = int(width)
+        self.z: np.ndarray | None = None
+        self.actions: np.ndarray | None = None
+        self.k = np.zeros(self.flush_every + self.width, dtype=np.int64)
+        self.n = 0
+        store.attach(self)
 
-    def add(self, obs: Any, actions: Any) -> None:
-        """Add one pair, or a batch of rows when ``batched`` (already validated)."""
-        if self.batched:
-            self._obs.append(obs)
-            self._actions.append(actions)
-            self._n += len(actions)
-        else:
-            if self._obs_rows is None:
-                obs, action = np.asarray(obs), np.asarray(actions)
-                self._obs_rows = np.empty((self.flush_every, *obs.shape), obs.dtype)
-                self._action_rows = np.empty((self.flush_every, *action.shape), action.dtype)
-            assert self._action_rows is not None
-            self._obs_rows[self._n] = obs
-            self._action_rows[self._n] = actions
-            self._n += 1
-        if self._n >= self.flush_every:
-            self.flush()
-
-    def add_one(self, obs: Any, action: Any) -> None:
-        """The single-env fast path of :meth:`add` (``batched=False``)."""
-        n = self._n
-        rows = self._obs_rows
+    def observe(self, z: np.ndarray, k: np.ndarray, rows: np.ndarray | None = None) -> None:
+        """Put the current observations (all of them, or those of the env indices ``rows``)."""
+        if self.z is None:
+            self.z = np.empty((self.flush_every + self.width, *z.shape[1:]), z.dtype)
+        start, stop = self.n, self.n + self.width
         if rows is None:
-            self.add(obs, action)
-            return
-        rows[n] = obs
-        self._action_rows[n] = action  # type: ignore[index]
-        self._n = n + 1
+            self.z[start:stop] = z
+            self.k[start:stop] = k
+        else:
+            self.z[start + rows] = z
+            self.k[start + rows] = k
+
+    def current_categories(self) -> np.ndarray:
+        """(width,) int64 reported categories of the current observations (0 before a fit)."""
+        return np.maximum(self.k[self.n : self.n + self.width], 0)
+
+    def act(self, actions: np.ndarray, credited: np.ndarray | None = None) -> None:
+        """Complete the current rows (or the ``credited`` ones) with their executed actions."""
+        n, width = self.n, self.width
+        if self.actions is None:
+            a = np.asarray(actions)
+            self.actions = np.empty((self.flush_every + width, *a.shape[1:]), a.dtype)
+        if credited is None:
+            self.actions[n : n + width] = actions
+            self.n = n + width
+        else:
+            m = int(credited.sum())
+            assert self.z is not None
+            self.z[n : n + m] = self.z[n : n + width][credited]
+            self.k[n : n + m] = self.k[n : n + width][credited]
+            self.actions[n : n + m] = np.asarray(actions)[credited]
+            self.n = n + m
+        if self.n >= self.flush_every:
+            self._drain(keep_current=False)  # the current observations were just completed
+
+    def act_one(self, action: Any) -> None:
+        """:meth:`act` for one env (``width == 1``) and one unbatched action."""
+        n = self.n
+        actions = self.actions
+        if actions is None:
+            a = np.asarray(action)
+            actions = self.actions = np.empty((self.flush_every + 1, *a.shape), a.dtype)
+        actions[n] = action
+        self.n = n + 1
         if n + 1 >= self.flush_every:
-            self.flush()
+            self._drain(keep_current=False)
 
     def flush(self) -> None:
-        if not self._n:
+        """Credit the complete pairs now; the current observations stay."""
+        self._drain(keep_current=True)
+
+    def _drain(self, keep_current: bool) -> None:
+        n = self.n
+        if not n:
             return
-        n, self._n = self._n, 0
-        if not self.batched:
-            assert self._obs_rows is not None and self._action_rows is not None
-            self.store.observe(self._obs_rows[:n], self._action_rows[:n])
-            return
-        obs, actions = self._obs, self._actions
-        self._obs, self._actions = [], []
-        if len(obs) == 1:
-            self.store.observe(obs[0], actions[0])
-        else:
-            self.store.observe(np.concatenate(obs), np.concatenate(actions))
+        assert self.z is not None and self.actions is not None
+        self.n = 0
+        try:
+            self.store.credit(self.z[:n], self.actions[:n], self.k[:n])
+        finally:
+            if keep_current:  # they move to the front (numpy copes with the overlap)
+                width = self.width
+                self.z[:width] = self.z[n : n + width]
+                self.k[:width] = self.k[n : n + width]
 
     def __len__(self) -> int:
-        return self._n
+        return self.n
 
 
 class CBDBeliefWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
@@ -98,8 +124,9 @@ class CBDBeliefWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
       "blended"}``; ``prior`` is the (A,) probabilities or a ``(mean, var)`` pair in pre-squash
       space.
     * ``step(a)`` credits (previous observation, executed action) to the store, unless the store
-      is frozen. Pairs are credited in batches of ``flush_every`` (1 credits each at once); call
-      :meth:`flush` before reading counts or saving mid-run (``close`` flushes too). β follows
+      is frozen, under the category that was reported for that observation. Pairs are credited
+      in batches of ``flush_every`` (1 credits each at once); call :meth:`flush` before reading
+      counts or saving mid-run (``close`` and ``store.freeze()`` flush too). β follows
       ``beta`` (a number or a :class:`Schedule`) over the wrapper's learning steps.
     * ``blend_actions=True`` does policy shaping: with probability β the agent's action is
       replaced by a draw from the current category's prior. For discrete actions this samples
@@ -157,9 +184,9 @@ class CBDBeliefWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         self.blend_actions = bool(blend_actions)
         self.num_steps = 0
         self._rng = _make_rng(seed)
-        self._obs: Any = None
+        self._has_obs = False
         self._category = 0
-        self._pending = _PendingPairs(self.store, flush_every, batched=False)
+        self._rows = _PairRows(self.store, flush_every)
 
     @property
     def beta(self) -> float:
@@ -169,7 +196,7 @@ class CBDBeliefWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
 
     def flush(self) -> None:
         """Credit the pairs still waiting in the batch to the store now."""
-        self._pending.flush()
+        self._rows.flush()
 
     def close(self) -> None:
         self.flush()
@@ -181,7 +208,8 @@ class CBDBeliefWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         obs, info = self.env.reset(seed=seed, options=options)
         if seed is not None:
             self._rng = _make_rng(seed)
-        self._remember(obs)
+        self._category = self._categorize(obs)
+        self._has_obs = True
         info = dict(info)
         info["cbd"] = {
             "category": self._category,
@@ -193,7 +221,7 @@ class CBDBeliefWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         return obs, info
 
     def step(self, action: Any) -> tuple[Any, SupportsFloat, bool, bool, dict[str, Any]]:
-        if self._obs is None:
+        if not self._has_obs:
             raise gym.error.ResetNeeded("call reset() before step()")
         blended, executed = False, action
         if self.blend_actions:
@@ -202,14 +230,14 @@ class CBDBeliefWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
                 executed = self.store.sample(np.array([self._category]), self._rng)[0]
                 blended = True
         store = self.store
-        # Validate before the env moves, so a bad action leaves env and store as they were.
+        # Validated once, here, before the env moves: a bad action leaves env and store as they
+        # were, and the credit later trusts it.
         store.check_action(executed)
         obs, reward, terminated, truncated, info = self.env.step(executed)
         if not store.frozen:
-            self._pending.add_one(self._obs, executed)
+            self._rows.act_one(executed)  # completes the pair of the previous observation
             self.num_steps += 1
-        self._obs = obs  # copied into the pending rows, so an env reusing its buffer is fine
-        category = self._category = store.categorize_one(obs)
+        category = self._category = self._categorize(obs)
         info["cbd"] = {
             "category": category,
             "prior": store._prior_row(category),
@@ -219,9 +247,12 @@ class CBDBeliefWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         }
         return obs, reward, terminated, truncated, info
 
-    def _remember(self, obs: Any) -> None:
-        self._obs = obs  # copied into the pending rows, so an env reusing its buffer is fine
-        self._category = self.store.categorize_one(obs)
+    def _categorize(self, obs: Any) -> int:
+        """Validate and categorise ``obs`` once; its row waits in the batch for its action."""
+        z, k = self.store.encode(np.asarray(obs)[None])
+        self._rows.observe(z, k)
+        category = int(k[0])
+        return category if category > 0 else 0
 
 
 class CBDBeliefVectorWrapper(VectorWrapper):
@@ -230,9 +261,11 @@ class CBDBeliefVectorWrapper(VectorWrapper):
     * Autoreset: under ``NEXT_STEP`` the action sent on an env's reset step is ignored by the env
       and is not credited; under ``SAME_STEP`` and ``DISABLED`` every action is executed and
       credited.
-    * ``info["cbd"]`` follows Gymnasium's vector layout: arrays with one row per env, each with a
-      ``_key`` mask, and ``info["_cbd"]``. ``action`` holds the executed actions and
-      ``credited`` says which were fed to the store.
+    * ``info["cbd"]`` follows Gymnasium's vector layout: arrays with one row per env, each with
+      its own ``_key`` mask array, and ``info["_cbd"]``. ``category`` (N,); ``prior`` (N, A) for
+      discrete actions, or ``prior_mean`` and ``prior_var``, each (N, D) in pre-squash space, for
+      Box actions; ``beta`` (N,); ``action`` holds the executed actions; ``blended`` and
+      ``credited`` (N,) say which were drawn from the prior and which were fed to the store.
     * Pairs are credited in batches of at least ``flush_every`` (see :meth:`flush`).
     * β advances by the number of credited env steps, like CleanRL's ``global_step``.
     * The store lives in this (main) process, so ``AsyncVectorEnv`` works as well as
@@ -271,16 +304,10 @@ class CBDBeliefVectorWrapper(VectorWrapper):
         )
         self.num_steps = 0
         self._rng = _make_rng(seed)
-        self._pending = _PendingPairs(self.store, flush_every, batched=True)
-        self._obs: np.ndarray | None = None
+        self._rows = _PairRows(self.store, flush_every, width=self.num_envs)
+        self._has_obs = False
         self._categories = np.zeros(self.num_envs, dtype=np.int64)
         self._resetting = np.zeros(self.num_envs, dtype=bool)
-        self._all = np.ones(self.num_envs, dtype=bool)
-        self._none = np.zeros(self.num_envs, dtype=bool)
-        self._masks = {
-            f"_{key}": self._all
-            for key in ("category", "prior", "beta", "action", "blended", "credited")
-        }
 
     @property
     def beta(self) -> float:
@@ -288,7 +315,7 @@ class CBDBeliefVectorWrapper(VectorWrapper):
 
     def flush(self) -> None:
         """Credit the pairs still waiting in the batch to the store now."""
-        self._pending.flush()
+        self._rows.flush()
 
     def close(self, **kwargs: Any) -> None:
         self.flush()
@@ -301,59 +328,69 @@ class CBDBeliefVectorWrapper(VectorWrapper):
         if seed is not None:
             self._rng = _make_rng(seed if isinstance(seed, int) else int(seed[0]))
         mask = None if options is None else options.get("reset_mask")
-        if mask is None or self._obs is None:
-            self._obs = np.array(obs, copy=True)
+        if mask is None or not self._has_obs:
+            self._rows.observe(*self.store.encode(obs))
             self._resetting[:] = False
         else:
             mask = np.asarray(mask, dtype=bool)
-            self._obs[mask] = obs[mask]
+            self._rows.observe(*self.store.encode(obs[mask]), rows=np.flatnonzero(mask))
             self._resetting[mask] = False
-        self._categories = self.store.categorize(self._obs)
+        self._has_obs = True
+        self._categories = self._rows.current_categories()
         space = self.single_action_space
         no_action = np.zeros((self.num_envs, *space.shape), space.dtype)
         info = dict(info)
-        self._add_cbd_info(info, no_action, self._none, self._none)
+        none = np.zeros(self.num_envs, dtype=bool)
+        self._add_cbd_info(info, no_action, none, none.copy())
         return obs, info
 
     def step(self, actions: Any) -> tuple[Any, Any, Any, Any, dict[str, Any]]:
-        if self._obs is None:
+        if not self._has_obs:
             raise gym.error.ResetNeeded("call reset() before step()")
+        n_envs = self.num_envs
         executed = np.array(actions, copy=True)
-        blended = self._none
+        blended = np.zeros(n_envs, dtype=bool)
         beta = self.beta
         if self.blend_actions and beta > 0.0:
-            blended = (self._rng.random(self.num_envs) < beta) & ~self._resetting
+            blended = (self._rng.random(n_envs) < beta) & ~self._resetting
             if blended.any():
                 executed[blended] = self.store.sample(self._categories[blended], self._rng)
         next_step = self.autoreset_mode == AutoresetMode.NEXT_STEP
-        credited = ~self._resetting if next_step else self._all
-        # Validate before the envs move, so a bad action leaves envs and store as they were.
-        self.store.check_actions(executed, self.num_envs)
+        credited = ~self._resetting if next_step else np.ones(n_envs, dtype=bool)
+        # Validated once, here, before the envs move: a bad action leaves envs and store as they
+        # were, and the credit later trusts it.
+        self.store.check_actions(executed, n_envs)
         obs, reward, terminated, truncated, info = self.env.step(executed)
         n_credited = int(credited.sum())
         if not self.store.frozen and n_credited:
-            if n_credited == self.num_envs:
-                self._pending.add(self._obs, executed)
-            else:
-                self._pending.add(self._obs[credited], executed[credited])
+            self._rows.act(executed, None if n_credited == n_envs else credited)
             self.num_steps += n_credited
         if next_step:
             self._resetting = np.logical_or(terminated, truncated)
-        self._obs = np.array(obs, copy=True)
-        self._categories = self.store.categorize(self._obs)
+        self._rows.observe(*self.store.encode(obs))
+        self._categories = self._rows.current_categories()
         self._add_cbd_info(info, executed, blended, credited)
         return obs, reward, terminated, truncated, info
 
     def _add_cbd_info(
         self, info: dict[str, Any], executed: np.ndarray, blended: np.ndarray, credited: np.ndarray
     ) -> None:
-        info["cbd"] = {
-            "category": self._categories,
-            "prior": self.store.prior(self._categories),
-            "beta": np.full(self.num_envs, self.beta),
-            "action": executed,
-            "blended": blended,
-            "credited": credited,
-            **self._masks,
-        }
-        info["_cbd"] = self._all
+        """Gymnasium's vector layout: one row per env in every array, each key with its own
+        ``_key`` mask array (no two keys share an array, so a consumer may edit one in place)."""
+        n_envs = self.num_envs
+        cbd: dict[str, Any] = {"category": self._categories.copy()}
+        prior = self.store.prior(self._categories)  # a gather: fresh arrays
+        if self.store.discrete:
+            cbd["prior"] = prior
+        else:
+            cbd["prior_mean"], cbd["prior_var"] = prior
+        cbd.update(
+            beta=np.full(n_envs, self.beta),
+            action=executed,
+            blended=blended,
+            credited=credited,
+        )
+        for key in list(cbd):
+            cbd[f"_{key}"] = np.ones(n_envs, dtype=bool)
+        info["cbd"] = cbd
+        info["_cbd"] = np.ones(n_envs, dtype=bool)

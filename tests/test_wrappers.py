@@ -156,7 +156,8 @@ def test_vector_wrapper_on_continuous_actions_reports_gaussian_priors():
     envs.reset(seed=0)
     for _ in range(20):
         _, _, _, _, info = envs.step(envs.action_space.sample())
-    mean, var = info["cbd"]["prior"]
+    mean, var = info["cbd"]["prior_mean"], info["cbd"]["prior_var"]
     assert mean.shape == var.shape == (3, 1) and (var > 0).all()
+    assert info["cbd"]["_prior_mean"].all() and info["cbd"]["_prior_var"].all()
     envs.close()
     assert envs.store.n_observed == 60
