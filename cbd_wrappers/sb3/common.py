@@ -47,12 +47,21 @@ def _check_unit(name: str, value: float, *, open_low: bool = False) -> float:
     return value
 
 
-class PriorLookup:
-    """Observations as the network sees them -> the store's prior for them, as tensors.
+class CategoryPriors:
+    """Observations as the network sees them -> the store's prior of their category, as tensors.
 
-    ``raw_obs`` turns a batch (tensor or array, possibly normalised) into the un-normalised numpy
-    batch that :meth:`BeliefStore.categorize` expects. The categories of the latest lookup are
-    kept for logging.
+    ``raw_obs`` turns a batch (tensor or array, possibly ``VecNormalize``-d) into the
+    un-normalised numpy batch that :meth:`BeliefStore.categorize` expects. The categories of the
+    latest lookup are kept for logging.
+
+    Example:
+        >>> import numpy as np
+        >>> from gymnasium import spaces
+        >>> from cbd_wrappers import BeliefStore
+        >>> store = BeliefStore(spaces.Box(-1, 1, (2,)), spaces.Discrete(3), n_categories=2)
+        >>> priors = CategoryPriors(store, np.asarray)
+        >>> priors(np.zeros((4, 2), np.float32)).shape  # uniform before the first fit
+        torch.Size([4, 3])
     """
 
     def __init__(self, store: BeliefStore, raw_obs: Callable[[Any], np.ndarray]) -> None:
@@ -141,14 +150,14 @@ class CBDMixin:
 
     def _cbd_attach(self) -> None:
         """(Re)connect the store to whatever uses it; subclasses also wire it into the policy."""
-        self._cbd_lookup = PriorLookup(self.belief_store, self._cbd_raw_obs)
+        self._cbd_priors = CategoryPriors(self.belief_store, self._cbd_raw_obs)
 
     def _excluded_save_params(self) -> list[str]:
         # The store travels as its own npz member; the rest is rebuilt from the knobs.
         return [
             *super()._excluded_save_params(),  # type: ignore[misc]
             "belief_store",
-            "_cbd_lookup",
+            "_cbd_priors",
             "_cbd_pending",
             "_cbd_pending_count",
         ]
@@ -200,9 +209,11 @@ class CBDMixin:
         self.belief_store.observe(obs, act)
 
     # ------------------------------------------------------------------ logging
-    def _cbd_record(self, categories: np.ndarray | None) -> None:
-        self.logger.record("cbd/beta", self.cbd_beta)
+    def _cbd_record(self, beta: float) -> None:
+        """Log β, the categories in use and the entropy of the latest looked-up priors."""
+        self.logger.record("cbd/beta", beta)
         self.logger.record("cbd/categories_used", self.belief_store.categories_used)
+        categories = self._cbd_priors.last_categories
         if categories is not None and len(categories):
             entropy = float(self.belief_store.prior_entropy(categories).mean())
             self.logger.record("cbd/prior_entropy", entropy)

@@ -6,7 +6,8 @@ The max of the DQN target is replaced by an expectation over the belief-preferen
 
 where q is a smoothing strategy over Q⁻(s') (Table 2) and P_k the action-frequency belief of the
 category of s' (``prior_state="next"``, the default) or of s (``"current"``, the paper's
-P_k(a|s_t)). With ``beta_final=0`` and ``smoothing="max"`` this is exactly DQN.
+P_k(a|s_t)). b is :func:`cbd_wrappers.preference.discrete_preference`, the one place eq. 7
+is written. With ``beta_final=0`` and ``smoothing="max"`` this is exactly DQN.
 """
 
 from __future__ import annotations
@@ -20,8 +21,9 @@ from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.dqn.policies import CnnPolicy, DQNPolicy, MlpPolicy
 from torch.nn import functional as F
 
+from cbd_wrappers.preference import discrete_preference
 from cbd_wrappers.sb3.common import CBDOffPolicyMixin
-from cbd_wrappers.smoothing import SMOOTHINGS, expected_value, smooth
+from cbd_wrappers.smoothing import SMOOTHINGS, expected_value
 
 PRIOR_STATES = ("next", "current")
 
@@ -101,15 +103,9 @@ class CBDDQN(CBDOffPolicyMixin, DQN):
 
     def _next_value(self, next_q: th.Tensor, prior_obs: th.Tensor, beta: float) -> th.Tensor:
         """Σ_a b(a|s') Q⁻(s', a) for a batch; ``prior_obs`` picks the category of P_k."""
-        prior = self._cbd_lookup(prior_obs, next_q.device).to(next_q.dtype)
-        if self.smoothing == "bayesian":
-            q = smooth(
-                "bayesian", next_q, self.temperature, prior_mean=self.temperature * prior.log()
-            )
-        else:
-            q = smooth(self.smoothing, next_q, self.temperature)
-        belief = (1.0 - beta) * q + beta * prior
-        return expected_value(next_q, belief)
+        prior = self._cbd_priors(prior_obs, next_q.device)
+        b = discrete_preference(next_q, prior, beta, self.smoothing, self.temperature)
+        return expected_value(next_q, b)
 
     def train(self, gradient_steps: int, batch_size: int = 100) -> None:
         self.policy.set_training_mode(True)
@@ -138,4 +134,4 @@ class CBDDQN(CBDOffPolicyMixin, DQN):
         self._n_updates += gradient_steps
         self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
         self.logger.record("train/loss", np.mean(losses))
-        self._cbd_record(self._cbd_lookup.last_categories)
+        self._cbd_record(beta)

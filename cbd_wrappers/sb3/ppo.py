@@ -3,12 +3,20 @@
 b_θ(a|s) = (1 − β_t) π_θ(a|s) + β_t P_k(a), eq. 20, is the policy's action distribution: actions
 are drawn from it, the rollout buffer stores the executed action with log b_old, and PPO's ratio
 becomes b_θ / b_old. The paper writes π_θold in the denominator while also drawing actions from
-b; b_old is the correct importance weight for data drawn from b, so that is what is used. The
-entropy bonus is the entropy of b (the distribution that acts). Gradients flow through π_θ only.
+b; b_old is the correct importance weight for data drawn from b, so that is what is used. log b is
+:func:`cbd_wrappers.preference.mixture_log_probs`. Gradients flow through π_θ only.
 
-The store, the category assignment and β are held fixed from the start of a rollout to the end of
-the training on it, so b_old and b_θ use the same P_k: the rollout's pairs are credited to the
-store just before the next rollout (or when ``learn`` returns / the model is saved).
+The entropy bonus is the entropy of π_θ, not of b: the reason is in the module docstring of
+:mod:`cbd_wrappers.preference` (the bonus stays PPO's at every β). β = 0 is PPO either way.
+
+Each rollout step keeps the prior P_k it acted with (:class:`CBDRolloutBuffer`), and training
+scores that step with exactly that prior. A fresh lookup at train time would not be the same
+under ``VecNormalize``: the stored observations were normalised with statistics that have moved
+since, so un-normalising them again can put them in another category, and the ratio would not be
+1 before the first gradient step. For the same reason the store is fed at acting time, with the
+observation un-normalised by the statistics that normalised it. The store and β stay fixed for a
+rollout: its pairs are credited just before the next rollout (or when ``learn`` returns / the
+model is saved).
 
 Only ``Discrete`` action spaces are supported. SB3's PPO Gaussian is unsquashed and clipped in
 env space, while the store's Gaussian beliefs live in the pre-tanh space of SAC; use
@@ -17,47 +25,69 @@ env space, while the store's Gaussian beliefs live in the pre-tanh space of SAC;
 
 from __future__ import annotations
 
-import math
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Generator, Iterator
 from contextlib import contextmanager
+from functools import partial
 from typing import Any, ClassVar
 
 import numpy as np
 import torch as th
 from gymnasium import spaces
 from stable_baselines3 import PPO
+from stable_baselines3.common.buffers import RolloutBuffer
 from stable_baselines3.common.distributions import CategoricalDistribution, Distribution
 from stable_baselines3.common.policies import ActorCriticPolicy, BasePolicy
 from stable_baselines3.common.torch_layers import NatureCNN
-from stable_baselines3.common.type_aliases import PyTorchObs
+from stable_baselines3.common.type_aliases import PyTorchObs, RolloutBufferSamples
+from stable_baselines3.common.vec_env import VecNormalize
 from torch.distributions import Categorical
 
+from cbd_wrappers.preference import mixture_log_probs
 from cbd_wrappers.sb3.common import CBDMixin
 
 PriorFn = Callable[[PyTorchObs, th.device], th.Tensor]
+ActFn = Callable[[th.Tensor, "th.Tensor | None"], None]
 
 
-def blend_log_probs(logits: th.Tensor, prior: th.Tensor, beta: float) -> th.Tensor:
-    """log b for b = (1 − β)·softmax(logits) + β·prior, computed in log space (stable, (B, A))."""
-    log_pi = th.log_softmax(logits, dim=-1)
-    if beta <= 0.0:
-        return log_pi
-    log_prior = th.log(prior.to(logits.dtype))
-    if beta >= 1.0:
-        return log_prior.expand_as(log_pi)
-    stacked = th.stack((log_pi + math.log1p(-beta), log_prior + math.log(beta)), dim=0)
-    return th.logsumexp(stacked, dim=0)
+class PreferenceDistribution(CategoricalDistribution):
+    """SB3's categorical distribution over b (eq. 20), built from π_θ's one and the prior P_k.
+
+    Sampling, the mode and ``log_prob`` are b's. ``entropy()`` is π_θ's, the one PPO.train
+    regularises (see :mod:`cbd_wrappers.preference`); ``pi`` is π_θ itself.
+
+    Example:
+        >>> import torch as th
+        >>> pi = CategoricalDistribution(2).proba_distribution(th.tensor([[0.0, 0.0]]))
+        >>> b = PreferenceDistribution(pi, th.tensor([[1.0, 0.0]]), 0.5)
+        >>> b.distribution.probs.round(decimals=4).tolist(), round(b.entropy().item(), 4)
+        ([[0.75, 0.25]], 0.6931)
+
+    The entropy is π's (uniform: log 2), not b's.
+    """
+
+    def __init__(self, pi: CategoricalDistribution, prior: th.Tensor, beta: float) -> None:
+        super().__init__(pi.action_dim)
+        self.pi = pi.distribution
+        logits = self.pi.logits
+        log_b = mixture_log_probs(th.log_softmax(logits, -1), prior.to(logits.dtype).log(), beta)
+        self.distribution = Categorical(logits=log_b)
+
+    def entropy(self) -> th.Tensor:
+        return self.pi.entropy()
 
 
 class CBDActorCriticPolicy(ActorCriticPolicy):
     """PPO's actor-critic policy whose categorical distribution is the blend b.
 
     ``cbd_beta`` and ``cbd_prior(obs, device) -> (B, A) probabilities`` are set by CBDPPO; without
-    a prior (a policy loaded on its own), or with β = 0, it is PPO's policy.
+    a prior (a policy loaded on its own), or with β = 0, it is PPO's policy. ``cbd_on_act``, set
+    by CBDPPO while it collects a rollout, is told the actions and the prior of every ``forward``
+    (the rollout's acting call; ``predict`` does not go through it).
     """
 
     cbd_beta: float = 0.0
     cbd_prior: PriorFn | None = None
+    cbd_on_act: ActFn | None = None
 
     def __init__(
         self,
@@ -73,43 +103,92 @@ class CBDActorCriticPolicy(ActorCriticPolicy):
                 "pre-tanh space: use CBDSAC for Box actions"
             )
         super().__init__(observation_space, action_space, *args, **kwargs)
-        self._cbd_obs: PyTorchObs | None = None
+        self._cbd_obs_prior: th.Tensor | None = None
 
     @contextmanager
-    def _observing(self, obs: PyTorchObs) -> Iterator[None]:
-        # SB3 builds the distribution from the latent alone; the blend also needs the observation.
-        self._cbd_obs = obs
+    def _preferring(self, obs: PyTorchObs) -> Iterator[th.Tensor | None]:
+        # SB3 builds the distribution from the latent alone; b also needs the P_k of ``obs``.
+        use = self.cbd_beta != 0.0 and self.cbd_prior is not None
+        self._cbd_obs_prior = self.cbd_prior(obs, self.device) if use else None  # type: ignore[misc]
         try:
-            yield
+            yield self._cbd_obs_prior
         finally:
-            self._cbd_obs = None
+            self._cbd_obs_prior = None
 
     def _get_action_dist_from_latent(self, latent_pi: th.Tensor) -> Distribution:
         dist = super()._get_action_dist_from_latent(latent_pi)
-        beta, obs = self.cbd_beta, self._cbd_obs
-        if beta == 0.0 or self.cbd_prior is None or obs is None:
+        if self._cbd_obs_prior is None:
             return dist
         assert isinstance(dist, CategoricalDistribution)
-        logits = dist.distribution.logits
-        prior = self.cbd_prior(obs, logits.device)
-        dist.distribution = Categorical(logits=blend_log_probs(logits, prior, beta))
-        return dist
+        return PreferenceDistribution(dist, self._cbd_obs_prior, self.cbd_beta)
 
     def forward(
         self, obs: th.Tensor, deterministic: bool = False
     ) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
-        with self._observing(obs):
-            return super().forward(obs, deterministic)
+        with self._preferring(obs) as prior:
+            actions, values, log_prob = super().forward(obs, deterministic)
+        if self.cbd_on_act is not None:
+            self.cbd_on_act(actions, prior)
+        return actions, values, log_prob
 
     def evaluate_actions(
         self, obs: PyTorchObs, actions: th.Tensor
     ) -> tuple[th.Tensor, th.Tensor, th.Tensor | None]:
-        with self._observing(obs):
+        """Values, log b_θ(a|s) and the entropy of π_θ (see :class:`PreferenceDistribution`)."""
+        with self._preferring(obs):
             return super().evaluate_actions(obs, actions)
 
     def get_distribution(self, obs: PyTorchObs) -> Distribution:
-        with self._observing(obs):
+        with self._preferring(obs):
             return super().get_distribution(obs)
+
+
+class CBDRolloutBuffer(RolloutBuffer):
+    """SB3's rollout buffer that also keeps, per step, the prior P_k the step acted with.
+
+    CBDPPO stages each acting call's prior with :meth:`stage_prior`, and ``add`` stores it beside
+    the step. At train time :meth:`prior_of` hands the policy the stored priors of the minibatch
+    being scored, so b_θ(a|s) uses the same P_k as the stored log b_old.
+    """
+
+    def reset(self) -> None:
+        super().reset()
+        n_actions = int(self.action_space.n)  # type: ignore[attr-defined]
+        self.priors = np.zeros((self.buffer_size, self.n_envs, n_actions), dtype=np.float32)
+        self._staged: np.ndarray | None = None
+        self._sampled: tuple[th.Tensor, th.Tensor] | None = None
+
+    def stage_prior(self, prior: th.Tensor | None) -> None:
+        """The (n_envs, A) prior of the step that the next ``add`` stores (None: β = 0)."""
+        self._staged = None if prior is None else prior.detach().cpu().numpy()
+
+    def add(self, *args: Any, **kwargs: Any) -> None:
+        if self._staged is not None:
+            self.priors[self.pos] = self._staged
+            self._staged = None
+        super().add(*args, **kwargs)
+
+    def get(self, batch_size: int | None = None) -> Generator[RolloutBufferSamples, None, None]:
+        if not self.generator_ready:
+            # Flattened like SB3 flattens its own arrays, so a minibatch's indices fit both.
+            self.priors = self.swap_and_flatten(self.priors)
+        yield from super().get(batch_size)
+
+    def _get_samples(
+        self, batch_inds: np.ndarray, env: VecNormalize | None = None
+    ) -> RolloutBufferSamples:
+        samples = super()._get_samples(batch_inds, env)
+        self._sampled = (samples.observations, self.to_torch(self.priors[batch_inds]))
+        return samples
+
+    def prior_of(self, obs: PyTorchObs, device: th.device | str = "cpu") -> th.Tensor:
+        """The stored priors of the latest minibatch; ``obs`` must be that minibatch's."""
+        if self._sampled is None or obs is not self._sampled[0]:
+            raise RuntimeError(
+                "CBDRolloutBuffer.prior_of answers for the observations of its latest minibatch "
+                "only (PPO.train's evaluate_actions call)"
+            )
+        return self._sampled[1].to(device)
 
 
 class CBDActorCriticCnnPolicy(CBDActorCriticPolicy):
@@ -168,7 +247,7 @@ class CBDPPO(CBDMixin, PPO):
             belief_forgetting,
             store_kwargs,
         )
-        self._cbd_rollout_unseen = False
+        kwargs.setdefault("rollout_buffer_class", CBDRolloutBuffer)
         super().__init__(policy, env, **kwargs)
 
     def _setup_model(self) -> None:
@@ -183,44 +262,43 @@ class CBDPPO(CBDMixin, PPO):
                 "CBDPPO needs a CBDActorCriticPolicy (or a subclass), got "
                 f"{type(self.policy).__name__}"
             )
+        if not isinstance(self.rollout_buffer, CBDRolloutBuffer):
+            raise TypeError(
+                "CBDPPO needs a CBDRolloutBuffer (or a subclass) as rollout_buffer_class, got "
+                f"{type(self.rollout_buffer).__name__}"
+            )
         self._cbd_setup()
-
-    def _excluded_save_params(self) -> list[str]:
-        return [*super()._excluded_save_params(), "_cbd_rollout_unseen"]
 
     def _cbd_attach(self) -> None:
         super()._cbd_attach()
-        self.policy.cbd_prior = self._cbd_lookup
+        self.policy.cbd_prior = self._cbd_priors
         self.policy.cbd_beta = self.cbd_beta
 
-    def _cbd_flush(self) -> None:
-        """Credit the last rollout's (observation, executed action) pairs to the store."""
-        if getattr(self, "_cbd_rollout_unseen", False):
-            self._cbd_rollout_unseen = False
-            buf = self.rollout_buffer
-            # After ``train`` the buffer is flattened (generator_ready); before, it is (T, N, ...).
-            n = len(buf.observations) if buf.generator_ready else buf.pos
-            obs = np.asarray(buf.observations[:n])
-            obs = obs.reshape(-1, *obs.shape[1 if buf.generator_ready else 2 :])
-            if self._vec_normalize_env is not None:
-                obs = self._vec_normalize_env.unnormalize_obs(obs)
-            actions = np.asarray(buf.actions[:n]).reshape(-1).astype(np.int64)
-            self._cbd_queue(obs, actions)
-        super()._cbd_flush()
+    def _cbd_acted(self, buffer: CBDRolloutBuffer, actions: th.Tensor, prior: Any) -> None:
+        """One acting step of a rollout: queue (s, a) for the store, stage P_k for the buffer."""
+        # ``_last_obs`` is what the policy just acted on, and VecNormalize has not stepped since:
+        # un-normalising it now inverts exactly the statistics that normalised it.
+        self._cbd_queue(self._cbd_raw_obs(self._last_obs), actions.cpu().numpy().reshape(-1))
+        buffer.stage_prior(prior)
 
-    def collect_rollouts(self, *args: Any, **kwargs: Any) -> bool:
+    def collect_rollouts(
+        self, env: Any, callback: Any, rollout_buffer: RolloutBuffer, n_rollout_steps: int
+    ) -> bool:
+        assert isinstance(rollout_buffer, CBDRolloutBuffer)
+        # The previous rollout's pairs are credited now: the store stays fixed for this rollout.
         self._cbd_flush()
-        # β, like the store, stays fixed for this rollout and the training on it.
-        self.policy.cbd_beta = self.cbd_beta
-        self._cbd_rollout_unseen = True
-        return super().collect_rollouts(*args, **kwargs)
+        self.policy.cbd_beta = self.cbd_beta  # β too stays fixed for the rollout and its training
+        self.policy.cbd_on_act = partial(self._cbd_acted, rollout_buffer)
+        try:
+            return super().collect_rollouts(env, callback, rollout_buffer, n_rollout_steps)
+        finally:
+            self.policy.cbd_on_act = None
 
     def train(self) -> None:
-        super().train()
-        self.logger.record("cbd/beta", self.policy.cbd_beta)
-        self.logger.record("cbd/categories_used", self.belief_store.categories_used)
-        k = self._cbd_lookup.last_categories
-        if k is not None and len(k):
-            self.logger.record(
-                "cbd/prior_entropy", float(self.belief_store.prior_entropy(k).mean())
-            )
+        # Each minibatch is scored with the priors its steps acted with, not a fresh lookup.
+        self.policy.cbd_prior = self.rollout_buffer.prior_of  # type: ignore[attr-defined]
+        try:
+            super().train()
+        finally:
+            self.policy.cbd_prior = self._cbd_priors
+        self._cbd_record(self.policy.cbd_beta)

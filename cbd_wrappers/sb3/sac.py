@@ -5,10 +5,12 @@ In pre-tanh space, eqs. 15–16:
     μ_b = (1 − β_t) μ_π(s) + β_t μ_k,    σ²_b = (1 − β_t) σ²_π(s) + β_t σ²_k,
 
 with (μ_k, σ²_k) the posterior-predictive Gaussian of the category of s
-(:class:`~cbd_wrappers.BeliefStore`). The blend lives in :meth:`CBDActor.get_action_dist_params`,
-so it governs acting, the critic target (the actor at s'), the actor loss and α's tuning (all
-through ``log b`` with SB3's tanh correction). The prior is a constant: gradients flow through
-μ_π and σ_π only. With ``beta_final=0`` this is exactly SAC.
+(:class:`~cbd_wrappers.BeliefStore`). The blend is
+:func:`cbd_wrappers.preference.gaussian_preference` (log σ_b has that module's one floor, −20, and
+no ceiling), applied in :meth:`CBDActor.get_action_dist_params`. So it governs acting, the critic
+target (the actor at s'), the actor loss and α's tuning, all through ``log b``: SB3's squashed
+Gaussian samples from (μ_b, σ_b), applies tanh and its log-density correction. The prior is a
+constant: gradients flow through μ_π and σ_π only. With ``beta_final=0`` this is exactly SAC.
 """
 
 from __future__ import annotations
@@ -21,8 +23,9 @@ from stable_baselines3 import SAC
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.torch_layers import BaseFeaturesExtractor, NatureCNN
 from stable_baselines3.common.type_aliases import PyTorchObs
-from stable_baselines3.sac.policies import LOG_STD_MAX, LOG_STD_MIN, Actor, SACPolicy
+from stable_baselines3.sac.policies import Actor, SACPolicy
 
+from cbd_wrappers.preference import gaussian_preference
 from cbd_wrappers.sb3.common import CBDOffPolicyMixin
 
 PriorFn = Callable[[PyTorchObs, th.device], tuple[th.Tensor, th.Tensor]]
@@ -44,13 +47,11 @@ class CBDActor(Actor):
         mean, log_std, kwargs = super().get_action_dist_params(obs)
         beta = self.cbd_beta
         if beta == 0.0 or self.cbd_prior is None:
+            # β = 0 is SAC's actor: no categorisation, no store lookup on the hot path.
             return mean, log_std, kwargs
         prior_mean, prior_var = self.cbd_prior(obs, mean.device)
-        prior_mean, prior_var = prior_mean.to(mean.dtype), prior_var.to(mean.dtype)
-        blend_mean = (1.0 - beta) * mean + beta * prior_mean
-        blend_var = (1.0 - beta) * th.exp(2.0 * log_std) + beta * prior_var
-        blend_log_std = th.clamp(0.5 * th.log(blend_var), LOG_STD_MIN, LOG_STD_MAX)
-        return blend_mean, blend_log_std, kwargs
+        mean, log_std = gaussian_preference(mean, log_std, prior_mean, prior_var, beta)
+        return mean, log_std, kwargs
 
 
 class CBDSACPolicy(SACPolicy):
@@ -145,7 +146,7 @@ class CBDSAC(CBDOffPolicyMixin, SAC):
 
     def _cbd_attach(self) -> None:
         super()._cbd_attach()
-        self.policy.actor.cbd_prior = self._cbd_lookup
+        self.policy.actor.cbd_prior = self._cbd_priors
         self.policy.actor.cbd_beta = self.cbd_beta
 
     def _on_step(self) -> None:
@@ -156,4 +157,4 @@ class CBDSAC(CBDOffPolicyMixin, SAC):
     def train(self, gradient_steps: int, batch_size: int = 64) -> None:
         self.policy.actor.cbd_beta = self.cbd_beta
         super().train(gradient_steps, batch_size)
-        self._cbd_record(self._cbd_lookup.last_categories)
+        self._cbd_record(self.policy.actor.cbd_beta)

@@ -9,10 +9,11 @@ import pytest
 import torch as th
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from stable_baselines3.common.distributions import CategoricalDistribution
 from stable_baselines3.common.env_util import make_vec_env
 
 from cbd_wrappers.sb3 import CBDDQN, CBDPPO, CBDSAC
-from cbd_wrappers.sb3.ppo import blend_log_probs
+from cbd_wrappers.sb3.ppo import PreferenceDistribution
 from cbd_wrappers.smoothing import SMOOTHINGS, smooth
 
 CBD = {"n_categories": 4, "beta_start": 0.4, "beta_final": 0.4, "store_kwargs": {"warmup": 64}}
@@ -93,14 +94,38 @@ def test_ppo_gradients_flow_through_pi_only(ppo: CBDPPO) -> None:
     raw_prior=st.lists(st.floats(1e-3, 1.0), min_size=3, max_size=3),
     beta=st.floats(0.0, 1.0),
 )
-def test_blend_log_probs_is_a_log_distribution(
+def test_ppo_distribution_is_b_and_its_entropy_is_pis(
     logits: list[float], raw_prior: list[float], beta: float
 ) -> None:
     prior = th.tensor([raw_prior], dtype=th.float64)
     prior = prior / prior.sum()
-    log_b = blend_log_probs(th.tensor([logits], dtype=th.float64), prior, beta)
-    assert th.isfinite(log_b).all()
-    assert th.allclose(log_b.exp().sum(-1), th.ones(1, dtype=th.float64))
+    pi = CategoricalDistribution(3).proba_distribution(th.tensor([logits], dtype=th.float64))
+    b = PreferenceDistribution(pi, prior, beta)
+    assert th.isfinite(b.distribution.logits).all()
+    assert th.allclose(b.distribution.probs.sum(-1), th.ones(1, dtype=th.float64))
+    expected = (1 - beta) * pi.distribution.probs + beta * prior
+    assert th.allclose(b.distribution.probs, expected, atol=1e-9)
+    # The entropy bonus regularises π_θ, not b (cbd_wrappers.preference explains why).
+    assert th.equal(b.entropy(), pi.entropy())
+
+
+def test_ppo_evaluate_actions_returns_pis_entropy(ppo: CBDPPO) -> None:
+    obs = th.as_tensor(sample_obs("CartPole-v1", 8))
+    policy = ppo.policy
+    assert policy.cbd_beta > 0
+    _, _, entropy = policy.evaluate_actions(obs, th.zeros(8, dtype=th.long))
+    beta = policy.cbd_beta
+    policy.cbd_beta = 0.0
+    try:
+        _, _, pi_entropy = policy.evaluate_actions(obs, th.zeros(8, dtype=th.long))
+        pi_probs = policy.get_distribution(obs).distribution.probs
+    finally:
+        policy.cbd_beta = beta
+    assert entropy is not None and th.equal(entropy, pi_entropy)
+    b_probs = policy.get_distribution(obs).distribution.probs
+    b_entropy = -(b_probs * b_probs.log()).sum(-1)
+    assert not th.allclose(entropy, b_entropy), "b's entropy would be a different bonus"
+    assert not th.allclose(pi_probs, b_probs)
 
 
 def test_sac_blend_matches_eqs_15_16(sac: CBDSAC) -> None:
