@@ -13,7 +13,7 @@ from typing import Any
 import numpy as np
 import torch as th
 from stable_baselines3.common.env_util import make_vec_env
-from stable_baselines3.common.vec_env import VecNormalize
+from stable_baselines3.common.vec_env import VecEnvWrapper, VecNormalize
 
 from cbd_wrappers.sb3 import CBDPPO
 
@@ -75,3 +75,47 @@ def test_ppo_ratio_is_exactly_one_before_any_update_under_vecnormalize() -> None
     assert len(ratios) == 6 * 64 * N_ENVS
     worst = ratios.abs().max().item()
     assert th.equal(ratios, th.zeros_like(ratios)), f"log ratio up to {worst:.3g} before any update"
+
+
+class ObsRecorder(VecEnvWrapper):
+    """Remembers every (raw) batch of observations the vectorised env hands out."""
+
+    def __init__(self, venv: Any) -> None:
+        super().__init__(venv)
+        self.handed_out: list[np.ndarray] = []
+
+    def reset(self) -> np.ndarray:
+        self.handed_out.append(np.array(self.venv.reset()))
+        return self.handed_out[-1]
+
+    def step_wait(self) -> Any:
+        obs, rewards, dones, infos = self.venv.step_wait()
+        self.handed_out.append(np.array(obs))
+        return obs, rewards, dones, infos
+
+
+def test_ppo_feeds_the_store_the_observations_it_acted_in_under_vecnormalize() -> None:
+    recorder = ObsRecorder(make_vec_env("CartPole-v1", n_envs=N_ENVS, seed=1))
+    env = VecNormalize(recorder, norm_reward=False)
+    model = CBDPPO(
+        "MlpPolicy",
+        env,
+        n_steps=32,
+        batch_size=64,
+        n_epochs=1,
+        seed=1,
+        policy_kwargs={"net_arch": [16]},
+        store_kwargs={"warmup": 64},
+    )
+    fed: list[np.ndarray] = []
+    observe = model.belief_store.observe
+
+    def spy_observe(obs: Any, actions: Any) -> None:
+        fed.append(np.array(obs))
+        observe(obs, actions)
+
+    model.belief_store.observe = spy_observe  # type: ignore[method-assign]
+    model.learn(3 * 32 * N_ENVS)
+    # Each acting step's observation is the last batch the env handed out before it.
+    acted_in = np.concatenate(recorder.handed_out[: model.num_timesteps // N_ENVS])
+    np.testing.assert_allclose(np.concatenate(fed), acted_in, rtol=1e-5, atol=1e-5)
