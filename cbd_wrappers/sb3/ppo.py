@@ -108,8 +108,8 @@ class CBDActorCriticPolicy(ActorCriticPolicy):
     @contextmanager
     def _preferring(self, obs: PyTorchObs) -> Iterator[th.Tensor | None]:
         # SB3 builds the distribution from the latent alone; b also needs the P_k of ``obs``.
-        use = self.cbd_beta != 0.0 and self.cbd_prior is not None
-        self._cbd_obs_prior = self.cbd_prior(obs, self.device) if use else None  # type: ignore[misc]
+        prior_fn = self.cbd_prior if self.cbd_beta != 0.0 else None
+        self._cbd_obs_prior = None if prior_fn is None else prior_fn(obs, self.device)
         try:
             yield self._cbd_obs_prior
         finally:
@@ -247,7 +247,6 @@ class CBDPPO(CBDMixin, PPO):
             belief_forgetting,
             store_kwargs,
         )
-        kwargs.setdefault("rollout_buffer_class", CBDRolloutBuffer)
         super().__init__(policy, env, **kwargs)
 
     def _setup_model(self) -> None:
@@ -256,16 +255,20 @@ class CBDPPO(CBDMixin, PPO):
                 f"CBDPPO supports Discrete action spaces only, got {self.action_space}; "
                 "use CBDSAC for Box actions"
             )
+        buffer_class = self.rollout_buffer_class
+        if buffer_class is None or buffer_class is RolloutBuffer:
+            # SB3's default (also what archives saved before CBDRolloutBuffer existed name).
+            buffer_class = self.rollout_buffer_class = CBDRolloutBuffer
+        if not issubclass(buffer_class, CBDRolloutBuffer):
+            raise TypeError(
+                "CBDPPO needs a CBDRolloutBuffer (or a subclass) as rollout_buffer_class, got "
+                f"{buffer_class.__name__}"
+            )
         super()._setup_model()
         if not isinstance(self.policy, CBDActorCriticPolicy):
             raise TypeError(
                 "CBDPPO needs a CBDActorCriticPolicy (or a subclass), got "
                 f"{type(self.policy).__name__}"
-            )
-        if not isinstance(self.rollout_buffer, CBDRolloutBuffer):
-            raise TypeError(
-                "CBDPPO needs a CBDRolloutBuffer (or a subclass) as rollout_buffer_class, got "
-                f"{type(self.rollout_buffer).__name__}"
             )
         self._cbd_setup()
 
@@ -274,7 +277,9 @@ class CBDPPO(CBDMixin, PPO):
         self.policy.cbd_prior = self._cbd_priors
         self.policy.cbd_beta = self.cbd_beta
 
-    def _cbd_acted(self, buffer: CBDRolloutBuffer, actions: th.Tensor, prior: Any) -> None:
+    def _cbd_acted(
+        self, buffer: CBDRolloutBuffer, actions: th.Tensor, prior: th.Tensor | None
+    ) -> None:
         """One acting step of a rollout: queue (s, a) for the store, stage P_k for the buffer."""
         # ``_last_obs`` is what the policy just acted on, and VecNormalize has not stepped since:
         # un-normalising it now inverts exactly the statistics that normalised it.
@@ -296,7 +301,9 @@ class CBDPPO(CBDMixin, PPO):
 
     def train(self) -> None:
         # Each minibatch is scored with the priors its steps acted with, not a fresh lookup.
-        self.policy.cbd_prior = self.rollout_buffer.prior_of  # type: ignore[attr-defined]
+        buffer = self.rollout_buffer
+        assert isinstance(buffer, CBDRolloutBuffer)
+        self.policy.cbd_prior = buffer.prior_of
         try:
             super().train()
         finally:

@@ -189,6 +189,13 @@ def test_cbdppo_rejects_box_actions() -> None:
         CBDPPO("MlpPolicy", "Pendulum-v1", n_steps=32, batch_size=32)
 
 
+def test_cbdppo_rejects_a_buffer_without_priors() -> None:
+    from stable_baselines3.common.buffers import DictRolloutBuffer
+
+    with pytest.raises(TypeError, match="CBDRolloutBuffer"):
+        CBDPPO("MlpPolicy", "CartPole-v1", n_steps=32, rollout_buffer_class=DictRolloutBuffer)
+
+
 def test_cbdsac_rejects_gsde() -> None:
     with pytest.raises(ValueError, match="gSDE"):
         CBDSAC("MlpPolicy", "Pendulum-v1", use_sde=True)
