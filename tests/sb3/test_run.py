@@ -193,7 +193,13 @@ def test_cbdppo_rejects_a_buffer_without_priors() -> None:
     from stable_baselines3.common.buffers import DictRolloutBuffer
 
     with pytest.raises(TypeError, match="CBDRolloutBuffer"):
-        CBDPPO("MlpPolicy", "CartPole-v1", n_steps=32, rollout_buffer_class=DictRolloutBuffer)
+        CBDPPO(
+            "MlpPolicy",
+            "CartPole-v1",
+            n_steps=32,
+            batch_size=32,
+            rollout_buffer_class=DictRolloutBuffer,
+        )
 
 
 def test_cbdsac_rejects_gsde() -> None:
