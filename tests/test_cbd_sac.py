@@ -1,4 +1,4 @@
-"""CBDSAC script: blend equations, log b, SAC equivalence, tiny real runs, save/load."""
+"""CBDSAC script: the actor's blend, SAC equivalence, tiny real runs, save/load, speed."""
 
 from __future__ import annotations
 
@@ -6,6 +6,7 @@ import importlib.util
 import json
 import math
 import os
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -18,6 +19,7 @@ import torch
 import tyro
 
 from cbd_wrappers import BeliefStore
+from cbd_wrappers.preference import sample_squashed
 
 SCRIPT = Path(__file__).resolve().parents[1] / "cleanrl_cbd" / "cbd_sac_continuous.py"
 _spec = importlib.util.spec_from_file_location("cbd_sac_continuous", SCRIPT)
@@ -65,48 +67,13 @@ def load_model(run_dir: str) -> dict[str, dict[str, torch.Tensor]]:
     return torch.load(Path(run_dir) / "model.pt", weights_only=True)
 
 
-# ---------------------------------------------------------------- equations
-def test_blend_matches_hand_computation() -> None:
-    mu_pi, sd_pi, mu_k, var_k, beta = [0.5, -1.2], [0.4, 1.5], [-1.0, 0.3], [0.25, 0.04], 0.3
-    mean, std = sac.blend_gaussian(
-        torch.tensor([mu_pi], dtype=torch.float64),
-        torch.tensor([sd_pi], dtype=torch.float64),
-        torch.tensor([mu_k], dtype=torch.float64),
-        torch.tensor([var_k], dtype=torch.float64),
-        beta,
-    )
-    # μ_b = 0.7·0.5 + 0.3·(-1.0) = 0.05;  σ²_b = 0.7·0.16 + 0.3·0.25 = 0.187
-    # μ_b = 0.7·(-1.2) + 0.3·0.3 = -0.75;  σ²_b = 0.7·2.25 + 0.3·0.04 = 1.587
-    assert mean[0].tolist() == pytest.approx([0.05, -0.75], abs=1e-12)
-    assert std[0].square().tolist() == pytest.approx([0.187, 1.587], abs=1e-12)
-    for b in (0.0, 1.0):
-        mean, std = sac.blend_gaussian(
-            torch.tensor([mu_pi]),
-            torch.tensor([sd_pi]),
-            torch.tensor([mu_k]),
-            torch.tensor([var_k]),
-            b,
-        )
-        want_mean, want_sd = (mu_pi, sd_pi) if b == 0.0 else (mu_k, [math.sqrt(v) for v in var_k])
-        assert mean[0].tolist() == pytest.approx(want_mean, rel=1e-6)
-        assert std[0].tolist() == pytest.approx(want_sd, rel=1e-6)
-
-
-def test_log_b_matches_hand_computation() -> None:
-    # One 2-D blended Gaussian (μ_b, σ²_b) = ((0.05, -0.75), (0.187, 1.587)), scale (2, 0.5).
-    mean, var, scale, u = [0.05, -0.75], [0.187, 1.587], [2.0, 0.5], [0.2, -1.1]
-    want = 0.0
-    for m, v, s, x in zip(mean, var, scale, u, strict=True):
-        log_normal = -0.5 * (x - m) ** 2 / v - 0.5 * math.log(2 * math.pi * v)
-        want += log_normal - math.log(s * (1 - math.tanh(x) ** 2) + 1e-6)
-    got = sac.squashed_log_prob(
-        torch.tensor([u], dtype=torch.float64),
-        torch.tensor([mean], dtype=torch.float64),
-        torch.tensor([var], dtype=torch.float64).sqrt(),
-        torch.tensor(scale, dtype=torch.float64),
-    )
-    assert got.shape == (1, 1)
-    assert float(got) == pytest.approx(want, abs=1e-10)
+# ---------------------------------------------------------------- the actor and its blend
+# The equations themselves (eq. 7's moment blend, the squashed log-density) are tested by hand in
+# tests/test_preference.py; these check how the script uses them.
+def test_script_writes_no_equation_of_its_own() -> None:
+    source = SCRIPT.read_text()
+    assert not re.search(r"def (belief_probs|blend_[a-z_]*|squashed_log_prob)", source)
+    assert len(source.splitlines()) <= 500  # DESIGN.md: each script <= 500 lines
 
 
 def test_get_action_is_a_tanh_squashed_blend_sample() -> None:
@@ -119,45 +86,57 @@ def test_get_action_is_a_tanh_squashed_blend_sample() -> None:
     action, log_prob, mean_action = actor.get_action(obs, prior, 0.4)
     # Redo by hand with the same noise draw.
     torch.manual_seed(1)
-    mu_pi, sd_pi = actor(obs)
+    mu_pi, log_sd_pi = actor(obs)
+    assert bool(((log_sd_pi >= sac.LOG_STD_MIN) & (log_sd_pi <= sac.LOG_STD_MAX)).all())
     mean = 0.6 * mu_pi + 0.4 * prior[0]
-    std = (0.6 * sd_pi**2 + 0.4 * prior[1]).sqrt()
+    std = (0.6 * log_sd_pi.exp() ** 2 + 0.4 * prior[1]).sqrt()
     u = mean + std * torch.randn_like(mean)
     scale, bias = torch.tensor([2.0, 0.5]), torch.tensor([0.0, 0.5])
     torch.testing.assert_close(action, torch.tanh(u) * scale + bias)
     torch.testing.assert_close(mean_action, torch.tanh(mean) * scale + bias)
     normal = torch.distributions.Normal(mean, std)
-    want = (normal.log_prob(u) - torch.log(scale * (1 - torch.tanh(u) ** 2) + 1e-6)).sum(1)
+    want = (normal.log_prob(u) - torch.log(scale * (1 - torch.tanh(u) ** 2))).sum(1)
     torch.testing.assert_close(log_prob[:, 0], want)
     assert space.contains(action[0].detach().numpy())
 
 
 def test_beta_zero_blend_is_bit_identical_with_identical_gradients() -> None:
-    torch.manual_seed(0)
-    mu = torch.randn(64, 6, requires_grad=True)
-    sd = (torch.rand(64, 6) * 3 + math.exp(-5)).requires_grad_()
-    prior = (torch.randn(64, 6) * 3, torch.rand(64, 6) * 5 + 1e-2)
-    mean, std = sac.blend_gaussian(mu, sd, *prior, 0.0)
-    assert torch.equal(mean, mu) and torch.equal(std, sd)
-    u = torch.randn(64, 6)
-    scale = torch.full((6,), 0.4)
-    sac.squashed_log_prob(u, mean, std, scale).sum().backward()
-    g_blend = (mu.grad.clone(), sd.grad.clone())
-    mu.grad, sd.grad = None, None
-    sac.squashed_log_prob(u, mu, sd, scale).sum().backward()
-    assert torch.equal(g_blend[0], mu.grad) and torch.equal(g_blend[1], sd.grad)
+    """At β = 0 any belief (the store's or --no-cbd's N(0, 1)) gives SAC's sample and gradients."""
+    space = gym.spaces.Box(-0.4, 0.4, shape=(6,), dtype=np.float32)
+    obs = torch.randn(64, 5, generator=torch.Generator().manual_seed(0))
+    no_store = sac.belief_prior(None, np.zeros(64, np.int64), 6, "cpu")
+    store_like = (torch.randn(64, 6) * 3, torch.rand(64, 6) * 5 + 1e-2)
+    outputs, grads = [], []
+    for prior in (None, no_store, store_like):
+        torch.manual_seed(0)
+        actor = sac.Actor(5, space)
+        if prior is None:  # SAC itself: sample the policy's own Gaussian, no blend
+            out = sample_squashed(*actor(obs), actor.action_scale, actor.action_bias)
+        else:
+            out = actor.get_action(obs, prior, 0.0)
+        (out[0].sum() + out[1].sum()).backward()
+        outputs.append(out)
+        grads.append([p.grad.clone() for p in actor.parameters()])
+    for out, grad in zip(outputs[1:], grads[1:], strict=True):
+        assert all(torch.equal(a, b) for a, b in zip(out, outputs[0], strict=True))
+        assert all(torch.equal(a, b) for a, b in zip(grad, grads[0], strict=True))
 
 
 def test_prior_is_a_constant_of_the_loss() -> None:
-    mu = torch.zeros(4, 2, requires_grad=True)
-    sd = torch.ones(4, 2, requires_grad=True)
+    torch.manual_seed(0)
+    actor = sac.Actor(3, gym.spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32))
     prior_mean = torch.ones(4, 2, requires_grad=True)
     prior_var = torch.ones(4, 2, requires_grad=True)
-    mean, std = sac.blend_gaussian(mu, sd, prior_mean, prior_var, 0.5)
-    (mean.sum() + std.sum()).backward()
+    action, log_prob, _ = actor.get_action(torch.randn(4, 3), (prior_mean, prior_var), 0.5)
+    (action.sum() + log_prob.sum()).backward()
     assert prior_mean.grad is None and prior_var.grad is None
-    assert mu.grad is not None and torch.all(mu.grad == 0.5)
-    assert sd.grad is not None and torch.all(sd.grad != 0)
+    assert actor.fc_mean.weight.grad is not None and actor.fc_mean.weight.grad.abs().sum() > 0
+    assert actor.fc_logstd.weight.grad is not None and actor.fc_logstd.weight.grad.abs().sum() > 0
+
+
+def test_no_store_prior_is_a_constant_standard_normal() -> None:
+    mean, var = sac.belief_prior(None, sac.categorize(None, np.zeros((3, 4))), 2, "cpu")
+    assert torch.equal(mean, torch.zeros(3, 2)) and torch.equal(var, torch.ones(3, 2))
 
 
 @pytest.mark.parametrize("prior_var", [0.0, 1e-30, 1e-12])
@@ -262,8 +241,8 @@ def test_save_and_load_round_trip(tmp_path: Path) -> None:
     qf = sac.SoftQNetwork(actor.fc1.in_features, actor.fc_mean.out_features)
     qf.load_state_dict(model["qf1"])
     # The loaded actor and beliefs replay the run's final deterministic evaluation exactly.
-    lookup = sac.PriorLookup(store, actor.fc_mean.out_features, "cpu")
-    replay = sac.evaluate(actor, lookup, env, 1, args.seed + 100_000, result["beta"], "cpu")
+    eval_envs = sac.make_eval_envs(args.env_id, 1)
+    replay = sac.evaluate(actor, store, eval_envs, args.seed + 100_000, result["beta"])
     assert replay == result["eval_returns"]
 
 
