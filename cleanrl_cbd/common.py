@@ -16,7 +16,7 @@ import random
 import sys
 import time
 from collections.abc import Iterable, Mapping
-from dataclasses import asdict, is_dataclass
+from dataclasses import asdict, dataclass, is_dataclass
 from typing import Any
 
 import gymnasium as gym
@@ -27,6 +27,35 @@ from gymnasium import spaces
 from cbd_wrappers.features import is_image_space
 
 # ---------------------------------------------------------------- argument checks
+
+
+@dataclass
+class RunArgs:
+    """The flags every script shares and that are not the algorithm: seeding, device, logging,
+    output. A script's ``Args`` subclasses it (tyro lists these first)."""
+
+    seed: int = 1
+    """seed of the experiment"""
+    torch_deterministic: bool = True
+    """if toggled, `torch.backends.cudnn.deterministic=True`"""
+    cuda: bool = True
+    """if toggled, cuda will be used when available"""
+    threads: int = 0
+    """torch intra-op threads (0 keeps torch's default); 1 suits several runs in parallel"""
+    track: bool = False
+    """if toggled, this experiment will be tracked with Weights and Biases (optional import)"""
+    wandb_project_name: str = "cbd-rl"
+    """the wandb's project name"""
+    wandb_entity: str | None = None
+    """the entity (team) of wandb's project"""
+    capture_video: bool = False
+    """whether to capture videos of the agent (first env) into `<run>/videos`"""
+    save_model: bool = False
+    """whether to save `model.pt` (state_dicts) and `beliefs.npz` into the run folder"""
+    output_dir: str = "runs"
+    """the folder that holds the run folders"""
+    run_name: str | None = None
+    """the run folder's name (default: <env>__<variant>__<seed>__<time>)"""
 
 
 def flag(name: str) -> str:
@@ -203,6 +232,35 @@ class Progress:
             self.bar.close()
 
 
+class SectionTimer:
+    """Wall-clock seconds per named section of a loop, for the ``perf/<section>_s`` record.
+
+    ``lap(name)`` adds the time since the previous ``lap`` (or ``start``) to ``name``, so a loop
+    body is timed with one line per section and no nesting.
+
+    Example:
+        >>> timer = SectionTimer()
+        >>> timer.lap("env")
+        >>> list(timer.record())
+        ['perf/env_s']
+    """
+
+    def __init__(self) -> None:
+        self.seconds: dict[str, float] = {}
+        self.last = time.perf_counter()
+
+    def start(self) -> None:
+        self.last = time.perf_counter()
+
+    def lap(self, name: str) -> None:
+        now = time.perf_counter()
+        self.seconds[name] = self.seconds.get(name, 0.0) + now - self.last
+        self.last = now
+
+    def record(self) -> dict[str, float]:
+        return {f"perf/{name}_s": seconds for name, seconds in self.seconds.items()}
+
+
 # ---------------------------------------------------------------- vector-env bookkeeping
 
 
@@ -228,6 +286,25 @@ class EpisodeLog:
     @property
     def recent_mean(self) -> float:
         return float(np.mean(self.recent)) if self.recent else float("nan")
+
+
+def first_episode_returns(
+    envs: gym.vector.VectorEnv, policy: Any, seed: int | None = None
+) -> list[float]:
+    """Step ``envs`` with ``policy(obs) -> actions`` until every env has finished an episode.
+
+    Returns each env's first episode return, read from the vector ``RecordEpisodeStatistics``
+    layout (so the raw score, whatever reward wrappers sit inside); later episodes of envs that
+    finish early are ignored. The caller bounds the episode length (``TimeLimit``).
+    """
+    returns = np.full(envs.num_envs, np.nan)
+    obs, _ = envs.reset(seed=seed)
+    while np.isnan(returns).any():
+        obs, _, _, _, info = envs.step(policy(obs))
+        for i in np.flatnonzero(info.get("_episode", [])):
+            if np.isnan(returns[i]):
+                returns[i] = info["episode"]["r"][i]
+    return returns.tolist()
 
 
 def true_next_obs(next_obs: np.ndarray, info: Mapping[str, Any], dtype: Any = None) -> np.ndarray:
@@ -279,6 +356,36 @@ def preprocess_pixels(env: gym.Env, frame_stack: int) -> gym.Env:
                 f"image observations must be (H, W), (H, W, 1) or RGB (H, W, 3), got {shape}"
             )
     env = gym.wrappers.ResizeObservation(env, (84, 84))
+    return gym.wrappers.FrameStackObservation(env, frame_stack)
+
+
+def make_atari_env(
+    env_id: str,
+    video_dir: str | None = None,
+    max_episode_steps: int | None = None,
+    frame_stack: int = 4,
+) -> gym.Env:
+    """An ALE v5 game with Gymnasium's own ``AtariPreprocessing``: uint8 (4, 84, 84) frames.
+
+    ``AtariPreprocessing`` skips 4 frames (max-pooling the last two), starts with up to 30
+    no-ops and resizes to 84×84 grayscale; the game is made with ``frameskip=1`` because v5 ids
+    skip 4 frames themselves. Sticky actions stay at the v5 default (0.25). A lost life does
+    not end the episode (the caller decides what it means). ``video_dir`` records videos;
+    ``max_episode_steps`` adds a ``TimeLimit`` in agent steps.
+
+    Example:
+        >>> make_atari_env("ALE/Pong-v5").observation_space.shape
+        (4, 84, 84)
+    """
+    import ale_py  # only the Atari scripts need it
+
+    gym.register_envs(ale_py)
+    env = gym.make(env_id, frameskip=1, render_mode="rgb_array" if video_dir else None)
+    if video_dir:
+        env = gym.wrappers.RecordVideo(env, video_dir)
+    env = gym.wrappers.AtariPreprocessing(env, noop_max=30, frame_skip=4)
+    if max_episode_steps is not None:
+        env = gym.wrappers.TimeLimit(env, max_episode_steps=max_episode_steps)
     return gym.wrappers.FrameStackObservation(env, frame_stack)
 
 

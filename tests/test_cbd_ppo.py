@@ -9,11 +9,13 @@ from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
+import gymnasium as gym
 import numpy as np
 import pytest
 import torch
 
 from cbd_wrappers import BeliefStore
+from cbd_wrappers.preference import mixture_log_probs
 
 ppo = importlib.import_module("cleanrl_cbd.cbd_ppo_atari")
 
@@ -77,41 +79,48 @@ def params(agent: torch.nn.Module) -> dict[str, torch.Tensor]:
 
 
 # --------------------------------------------------------------------------- equations by hand
-def test_blend_log_probs_by_hand() -> None:
+def log_b(pi: list[list[float]], prior: list[list[float]], beta: Any) -> torch.Tensor:
+    """Eq. 20 as the script computes it: log_softmax of the logits, then the log-space mixture."""
+    logits = torch.log(torch.tensor(pi, dtype=torch.float64))
+    return mixture_log_probs(
+        torch.log_softmax(logits, -1), torch.log(torch.tensor(prior, dtype=torch.float64)), beta
+    )
+
+
+def test_eq20_by_hand() -> None:
     # π = (0.5, 0.25, 0.25), P_k = (0.1, 0.2, 0.7), β = 0.4:
     # b = 0.6 π + 0.4 P = (0.30 + 0.04, 0.15 + 0.08, 0.15 + 0.28) = (0.34, 0.23, 0.43).
-    logits = torch.log(torch.tensor([[0.5, 0.25, 0.25]], dtype=torch.float64))
-    prior = torch.tensor([[0.1, 0.2, 0.7]], dtype=torch.float64)
-    log_b = ppo.blend_log_probs(logits, prior, 0.4)
+    pi, prior = [[0.5, 0.25, 0.25]], [[0.1, 0.2, 0.7]]
     expected = [math.log(0.34), math.log(0.23), math.log(0.43)]
-    assert log_b[0].tolist() == pytest.approx(expected, abs=1e-12)
-    # β = 0 is exactly PPO's log π; β = 1 is exactly the prior.
-    assert torch.equal(ppo.blend_log_probs(logits, prior, 0.0), torch.log_softmax(logits, -1))
-    assert torch.allclose(ppo.blend_log_probs(logits, prior, 1.0), torch.log(prior))
-    # A per-sample β (as stored in the rollout) broadcasts row by row.
-    two = ppo.blend_log_probs(
-        logits.repeat(2, 1), prior.repeat(2, 1), torch.tensor([0.4, 0.0], dtype=torch.float64)
-    )
+    assert log_b(pi, prior, 0.4)[0].tolist() == pytest.approx(expected, abs=1e-12)
+    # β = 0 is exactly PPO's log π.
+    log_pi = torch.log_softmax(torch.log(torch.tensor(pi, dtype=torch.float64)), -1)
+    assert torch.equal(log_b(pi, prior, 0.0), log_pi)
+    # A per-sample β (as stored in the rollout) acts row by row.
+    two = log_b(pi * 2, prior * 2, torch.tensor([0.4, 0.0], dtype=torch.float64))
     assert two[0].tolist() == pytest.approx(expected, abs=1e-12)
     assert two[1].tolist() == pytest.approx([math.log(0.5), math.log(0.25), math.log(0.25)])
+
+
+def test_script_defines_no_eq7_of_its_own() -> None:
+    source = Path(ppo.__file__).read_text()
+    for name in ("def belief_probs", "def blend_", "def squashed_log_prob", "logaddexp"):
+        assert name not in source
+    assert len(source.splitlines()) <= 500
 
 
 def test_ratio_and_clipped_surrogate_by_hand() -> None:
     # Collection: π_old = (0.5, 0.25, 0.25), P = (0.1, 0.2, 0.7), β = 0.4
     # -> b_old = (0.34, 0.23, 0.43).
     # After an update π_θ = (0.2, 0.3, 0.5) -> b_θ = 0.6 π_θ + 0.4 P = (0.16, 0.26, 0.58).
-    prior = torch.tensor([[0.1, 0.2, 0.7]] * 2, dtype=torch.float64)
-    old = ppo.blend_log_probs(
-        torch.log(torch.tensor([[0.5, 0.25, 0.25]] * 2, dtype=torch.float64)), prior, 0.4
-    )
-    new = ppo.blend_log_probs(
-        torch.log(torch.tensor([[0.2, 0.3, 0.5]] * 2, dtype=torch.float64)), prior, 0.4
-    )
+    prior = [[0.1, 0.2, 0.7]] * 2
+    old = log_b([[0.5, 0.25, 0.25]] * 2, prior, 0.4)
+    new = log_b([[0.2, 0.3, 0.5]] * 2, prior, 0.4)
     actions = torch.tensor([2, 0])
     old_lp = old.gather(1, actions[:, None]).squeeze(1)
     new_lp = new.gather(1, actions[:, None]).squeeze(1)
     adv = torch.tensor([1.0, 2.0], dtype=torch.float64)
-    loss, ratio = ppo.clipped_surrogate(new_lp, old_lp, adv, clip=0.1)
+    loss, ratio = ppo.clipped_surrogate(new_lp - old_lp, adv, clip=0.1)
     # ratio = b_θ/b_old: 0.58/0.43 = 1.348837..., 0.16/0.34 = 0.470588...
     assert ratio.tolist() == pytest.approx([0.58 / 0.43, 0.16 / 0.34], abs=1e-12)
     # min(r A, clip(r) A): sample 1 -> min(1.3488, 1.1) = 1.1;
@@ -134,13 +143,11 @@ def test_gae_by_hand() -> None:
     assert ret[:, 0].tolist() == pytest.approx([1.072, 0.0, 2.18], abs=1e-12)
 
 
-def test_truncation_bootstrap_and_reward_clipping_by_hand() -> None:
-    # Four envs: 0 terminated, 1 truncated (time limit), 2 lost a life, 3 truncated and lost a
-    # life on the same step. Only env 1 is bootstrapped: r + γ·V(final_obs) = 1 + 0.9·5.
-    reward = np.array([3.0, 7.0, -2.0, 0.0])
-    term = np.array([True, False, False, False])
+def test_truncation_bootstrap_by_hand() -> None:
+    # Four envs: 0 terminated, 1 truncated (time limit), 2 lost a life (terminal for learning),
+    # 3 truncated on a terminal step. Only env 1 is bootstrapped, with V(final_obs) = 5.
+    terminal = np.array([True, False, True, True])
     trunc = np.array([False, True, False, True])
-    life = np.array([False, False, True, True])
     final_obs = np.empty(4, dtype=object)
     final_obs[1] = np.full((2, 2), 5, dtype=np.uint8)
     final_obs[3] = np.full((2, 2), 9, dtype=np.uint8)
@@ -150,13 +157,11 @@ def test_truncation_bootstrap_and_reward_clipping_by_hand() -> None:
         seen.append(frames.copy())
         return frames.reshape(len(frames), -1).mean(axis=1)
 
-    learn, ended = ppo.learning_targets(reward, term, trunc, life, final_obs, value_fn, 0.9, True)
-    assert learn.tolist() == pytest.approx([1.0, 1.0 + 0.9 * 5.0, -1.0, 0.0])
-    assert ended.tolist() == [True, True, True, True]
+    bootstrap = ppo.truncation_bootstrap(terminal, trunc, final_obs, value_fn)
+    assert bootstrap.tolist() == [0.0, 5.0, 0.0, 0.0] and bootstrap.dtype == np.float32
     assert len(seen) == 1 and seen[0].shape == (1, 2, 2)  # one batched value call
     none = np.zeros(4, dtype=bool)
-    raw, _ = ppo.learning_targets(reward, term, none, none, None, None, 0.9, False)
-    assert raw.tolist() == [3.0, 7.0, -2.0, 0.0]
+    assert ppo.truncation_bootstrap(none, none, None, None).tolist() == [0.0] * 4
 
 
 # --------------------------------------------------------------------------- real runs
@@ -225,14 +230,13 @@ def test_save_and_load(tmp_path: Path) -> None:
     np.testing.assert_array_equal(store.belief.table(), trained.belief.table())
     frames = np.random.default_rng(0).integers(0, 256, size=(5, 4, 84, 84), dtype=np.uint8)
     np.testing.assert_array_equal(store.categorize(frames), trained.categorize(frames))
-    # The reloaded pair acts exactly as the trained one in a greedy evaluation.
+    # The reloaded pair acts exactly as the trained one in an (ε-greedy, seeded) evaluation.
     args = tiny_args(tmp_path, "eval")
     ppo.check_args(args)
-    envs = ppo.make_vector_env(args, 1, str(tmp_path), max_episode_steps=20)
+    envs = ppo.make_vector_env(args, 1, max_steps=20)
     try:
-        device = torch.device("cpu")
-        before = ppo.evaluate(out["agent"], trained, 0.6, envs, device, seed=7)
-        after = ppo.evaluate(agent, store, 0.6, envs, device, seed=7)
+        before = ppo.evaluate(out["agent"], trained, 0.6, envs, seed=7, epsilon=0.05)
+        after = ppo.evaluate(agent, store, 0.6, envs, seed=7, epsilon=0.05)
     finally:
         envs.close()
     assert before == after
@@ -250,16 +254,72 @@ def test_truncation_is_bootstrapped_path(tmp_path: Path) -> None:
     assert len(steps) > len(set(steps))  # same-step finishes are not dropped
 
 
+def test_ratio_is_one_before_the_first_update(tmp_path: Path) -> None:
+    """One epoch of one minibatch: its losses are computed before any step, so b_θ = b_old.
+
+    The k-means fit happens in the middle of the rollout (warmup 16 of 32 observations), so
+    recomputing P_k at update time instead of using the stored rows would break this.
+    """
+    args = tiny_args(tmp_path, "ratio", total_timesteps=32, num_minibatches=1, update_epochs=1)
+    out = ppo.main(args)
+    (update,) = [r for r in read_metrics(out["run_dir"]) if "losses/approx_kl" in r]
+    assert out["store"].fitted and update["cbd/beta"] > 0
+    assert abs(update["losses/old_approx_kl"]) < 1e-5 and update["losses/clipfrac"] == 0.0
+
+
+class CountSteps(gym.vector.VectorWrapper):
+    def __init__(self, env: gym.vector.VectorEnv) -> None:
+        super().__init__(env)
+        self.steps = 0
+
+    def step(self, actions: Any) -> Any:
+        self.steps += 1
+        return super().step(actions)
+
+
+def never_fire_agent() -> Any:
+    """An agent whose argmax is NOOP in every state: greedily it never starts a Breakout game."""
+    agent = ppo.Agent(4)
+    with torch.no_grad():
+        agent.actor.weight.zero_()
+        agent.actor.bias.copy_(torch.tensor([5.0, -5.0, -5.0, -5.0]))
+    return agent
+
+
+def test_eval_of_a_never_fire_policy_terminates(tmp_path: Path) -> None:
+    """Defect 10: a greedy evaluation of an agent that never presses FIRE plays Breakout until
+    the step cap; ε-greedy (ε = 0.05) presses FIRE by chance and the episode ends by losing."""
+    args = tiny_args(tmp_path, "eval")
+    ppo.check_args(args)
+    agent, cap = never_fire_agent(), 4_000  # seeds 3-8 end in 324-859 steps
+    envs = CountSteps(ppo.make_vector_env(args, 1, max_steps=cap))
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)  # batch-1 convolutions: more threads only contend on 2 cores
+    try:
+        # ε = 0 (the old protocol) would run to the cap: shown on a short cap to keep this fast.
+        short = CountSteps(ppo.make_vector_env(args, 1, max_steps=200))
+        assert ppo.evaluate(agent, None, 0.0, short, seed=3, epsilon=0.0) == [0.0]
+        assert short.steps == 200
+        short.close()
+        ppo.evaluate(agent, None, 0.0, envs, seed=3, epsilon=args.eval_epsilon)
+        assert envs.steps < cap  # terminated (all lives lost), not truncated
+    finally:
+        envs.close()
+        torch.set_num_threads(threads)
+
+
 @pytest.mark.parametrize(
     ("overrides", "message"),
     [
         ({"env_id": "CartPole-v1"}, "Atari id"),
-        ({"num_envs": 0}, "num_envs"),
+        ({"num_envs": 0}, "--num-envs"),
         ({"num_minibatches": 3}, "divisible"),
         ({"total_timesteps": 10}, "at least one batch"),
-        ({"beta_final": 1.5}, "beta_final"),
-        ({"beta_fraction": 0.0}, "beta_fraction"),
-        ({"max_episode_steps": 0}, "max_episode_steps"),
+        ({"beta_final": 1.5}, "--beta-final"),
+        ({"beta_fraction": 0.0}, "--beta-fraction"),
+        ({"max_episode_steps": 0}, "--max-episode-steps"),
+        ({"eval_epsilon": 1.5}, "--eval-epsilon"),
+        ({"eval_max_steps": 0}, "--eval-max-steps"),
     ],
 )
 def test_bad_input_errors(tmp_path: Path, overrides: dict[str, Any], message: str) -> None:
