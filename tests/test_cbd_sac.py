@@ -275,6 +275,27 @@ def test_tiny_belief_variance_run_stays_finite(tmp_path: Path) -> None:
     _assert_trained(result, args)
 
 
+def test_one_categorisation_per_step_and_per_batch(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The script reuses the wrapper's category of the current observation and categorises each
+    replay batch once (its observations and next observations together)."""
+    calls: list[int] = []
+    categorize = BeliefStore.categorize
+
+    def counting(self: BeliefStore, obs: Any) -> np.ndarray:
+        calls.append(len(obs))
+        return categorize(self, obs)
+
+    monkeypatch.setattr(BeliefStore, "categorize", counting)
+    args = tiny_args(tmp_path, eval_episodes=0)
+    result = sac.main(args)
+    batch_calls = [n for n in calls if n == 2 * args.batch_size]
+    assert len(batch_calls) == result["n_updates"]
+    # What is left is the wrapper's own work: at most one call per reset and per step.
+    assert len(calls) - len(batch_calls) <= args.total_timesteps + 1
+
+
 def test_bad_input_gives_clear_errors(tmp_path: Path) -> None:
     with pytest.raises(TypeError, match="Box"):
         sac.main(tiny_args(tmp_path, env_id="CartPole-v1"))
