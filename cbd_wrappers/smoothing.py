@@ -3,7 +3,13 @@
 Each strategy maps ``q_values`` of shape (B, A) to probabilities of shape (B, A) whose rows sum
 to 1. They are stable for any finite input (the max is subtracted; ties and ±1e6 are fine). As
 the temperature goes to 0 (inverse temperature to ∞) softmax tends to the greedy one-hot
-distribution, which is Lemma 4.2's condition ``max_a q(a|s') -> 1``.
+distribution.
+
+Lemma 4.2 (the smoothed operator converges to Q*) needs ``max_a b(a|s') -> 1`` for the whole
+belief-preference distribution b = (1 − β) q + β P_k (eq. 7), not for q alone: the temperature
+→ 0 *and* β → 0. With a limit β* > 0, CBDQ's target Σ_a b(a|s') Q(s', a) backs up the mixed
+policy (1 − β*)·greedy + β*·P_k; its fixed point is that policy's Q, which lies below Q* wherever
+P_k puts mass on a suboptimal action. ``tests/test_lemma.py`` checks both cases on tabular MDPs.
 """
 
 from __future__ import annotations

@@ -15,7 +15,7 @@ import os
 import random
 import sys
 import time
-from collections.abc import Iterable, Mapping
+from collections.abc import Callable, Iterable, Mapping
 from dataclasses import asdict, dataclass, is_dataclass
 from typing import Any
 
@@ -205,6 +205,27 @@ def finish_run(run_dir: str, summary: Mapping[str, Any], track: bool = False) ->
         import wandb
 
         wandb.finish()
+
+
+def write_eval_only(run_dir: str, returns: np.ndarray) -> dict[str, Any]:
+    """``--eval-only``'s result: ``<run_dir>/eval.json`` with the mean and every episode's return.
+
+    Example:
+        >>> import tempfile
+        >>> with tempfile.TemporaryDirectory() as d:
+        ...     write_eval_only(d, np.array([1.0, 3.0]))["eval/episodic_return"]
+        eval/episodic_return=2.00 ± 1.00
+        2.0
+    """
+    os.makedirs(run_dir, exist_ok=True)
+    summary = {
+        "eval/episodic_return": float(np.mean(returns)),
+        "returns": np.asarray(returns).tolist(),
+    }
+    with open(os.path.join(run_dir, "eval.json"), "w", encoding="utf-8") as fh:
+        json.dump(summary, fh, indent=2)
+    print(f"eval/episodic_return={np.mean(returns):.2f} ± {np.std(returns):.2f}")
+    return summary
 
 
 def run_timestamp() -> int:
@@ -411,3 +432,100 @@ def load_model_file(path: str, required: Iterable[str], script: str) -> dict[str
             f"--load-model {path!r} is not a {script} model.pt (missing {', '.join(missing)})"
         )
     return checkpoint
+
+
+# ---------------------------------------------------------------- env construction and replay
+
+
+def env_thunk(
+    env_id: str,
+    seed: int,
+    idx: int = 0,
+    env_kwargs: Mapping[str, Any] | None = None,
+    frame_stack: int = 4,
+    video_dir: str | None = None,
+) -> Callable[[], gym.Env]:
+    """A thunk for a vector env: ``gym.make(env_id, **env_kwargs)``, a video of env ``idx == 0``
+    into ``video_dir`` (None: no video), image observations through :func:`preprocess_pixels`,
+    a seeded action space.
+
+    Example:
+        >>> env_thunk("CartPole-v1", seed=0)().observation_space.shape
+        (4,)
+    """
+    kwargs = dict(env_kwargs or {})
+
+    def thunk() -> gym.Env:
+        if video_dir is not None and idx == 0:
+            env = gym.make(env_id, render_mode="rgb_array", **kwargs)
+            env = gym.wrappers.RecordVideo(env, video_dir)
+        else:
+            env = gym.make(env_id, **kwargs)
+        if is_pixel_space(env.observation_space):
+            env = preprocess_pixels(env, frame_stack)
+        env.action_space.seed(seed)
+        return env
+
+    return thunk
+
+
+def build_vector_env(
+    fns: list[Callable[[], gym.Env]], env_id: str, kind: str = "auto"
+) -> gym.vector.VectorEnv:
+    """``SyncVectorEnv`` or ``AsyncVectorEnv`` of ``fns``, with SAME_STEP autoreset.
+
+    SAME_STEP puts the true last observation in ``info["final_obs"]`` (truncations can be
+    bootstrapped from it) and never returns a reset-step transition. ``kind`` is "sync", "async"
+    or "auto": async only for ids that allow one instance per process (the MetaDrive maps).
+    """
+    from cbd_wrappers.envs import one_instance_per_process
+
+    mode = gym.vector.AutoresetMode.SAME_STEP
+    if kind == "async" or (kind == "auto" and one_instance_per_process(env_id)):
+        return gym.vector.AsyncVectorEnv(fns, autoreset_mode=mode)
+    return gym.vector.SyncVectorEnv(fns, autoreset_mode=mode)
+
+
+class DiscreteReplayBuffer:
+    """Ring buffer of (obs, action index, reward, next_obs, terminated) for any number of envs.
+
+    The arrays are allocated once, in the observation space's dtype (uint8 for frames), so
+    memory is bounded by ``size`` and does not grow with the number of steps.
+
+    Example:
+        >>> rb = DiscreteReplayBuffer(4, spaces.Box(-1, 1, (2,), np.float32))
+        >>> rb.add(np.zeros((3, 2)), np.ones((3, 2)), np.array([0, 1, 0]), np.ones(3), np.zeros(3))
+        >>> len(rb), bool(rb.sample_idx(5, np.random.default_rng(0)).max() < 3)
+        (3, True)
+    """
+
+    def __init__(self, size: int, obs_space: spaces.Space[Any]) -> None:
+        shape = tuple(obs_space.shape or ())
+        dtype = obs_space.dtype if obs_space.dtype is not None else np.float32
+        self.size, self.pos, self.full = size, 0, False
+        self.obs = np.zeros((size, *shape), dtype=dtype)
+        self.next_obs = np.zeros((size, *shape), dtype=dtype)
+        self.actions = np.zeros(size, dtype=np.int64)
+        self.rewards = np.zeros(size, dtype=np.float32)
+        self.terminated = np.zeros(size, dtype=np.float32)
+
+    def __len__(self) -> int:
+        return self.size if self.full else self.pos
+
+    def add(
+        self,
+        obs: np.ndarray,
+        next_obs: np.ndarray,
+        actions: np.ndarray,
+        rewards: np.ndarray,
+        terminated: np.ndarray,
+    ) -> None:
+        idx = (self.pos + np.arange(len(obs))) % self.size
+        self.obs[idx], self.next_obs[idx], self.actions[idx] = obs, next_obs, actions
+        self.rewards[idx], self.terminated[idx] = rewards, terminated
+        self.full = self.full or self.pos + len(obs) >= self.size
+        self.pos = int((self.pos + len(obs)) % self.size)
+
+    def sample_idx(self, batch_size: int, rng: np.random.Generator) -> np.ndarray:
+        """``batch_size`` uniform indices of stored transitions, from the caller's generator."""
+        return rng.integers(0, len(self), size=batch_size)

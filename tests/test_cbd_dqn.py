@@ -119,6 +119,131 @@ def test_cbd_with_beta_zero_is_dqn(tmp_path: Path) -> None:
                 f.unlink()
 
 
+@pytest.mark.parametrize("smoothing", ["softmax", "clipped_max", "clipped_softmax", "bayesian"])
+def test_beta_zero_is_the_baseline_for_every_smoothing_but_bayesian(
+    tmp_path: Path, smoothing: str
+) -> None:
+    """β = 0 removes P_k from b, but bayesian's q ∝ P_k·exp(Q/τ) uses P_k whatever β is."""
+    temps = {"temperature_start": 0.2, "temperature_final": 0.05}
+    cbd = cbd_dqn.main(
+        tiny_args(
+            tmp_path, run_name="cbd", smoothing=smoothing, beta_start=0.0, beta_final=0.0, **temps
+        )
+    )
+    dqn = cbd_dqn.main(tiny_args(tmp_path, run_name="dqn", smoothing=smoothing, cbd=False, **temps))
+    cbd_losses, dqn_losses = (
+        values(cbd["run_dir"], "losses/td_loss"),
+        values(dqn["run_dir"], "losses/td_loss"),
+    )
+    if smoothing == "bayesian":
+        # Once the categories are fitted, P_k is not uniform and enters q: the losses part.
+        fitted = [used > 0 for used in values(cbd["run_dir"], "cbd/categories_used")]
+        first = fitted.index(True)
+        assert first < len(fitted) - 2 and cbd_losses[first] != dqn_losses[first]
+    else:
+        assert cbd_losses == dqn_losses
+
+
+def test_help_says_which_smoothing_breaks_the_beta_zero_equivalence(
+    capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import tyro
+
+    monkeypatch.setenv("COLUMNS", "400")
+    with pytest.raises(SystemExit):
+        tyro.cli(cbd_dqn.Args, args=["--help"])
+    text = " ".join(capsys.readouterr().out.replace("│", " ").split())
+    cbd_help = text[text.index("--cbd, --no-cbd") : text.index("--n-categories")]
+    assert "β = 0" in cbd_help and "bayesian" in cbd_help
+    assert "except ``bayesian``" in " ".join((cbd_dqn.__doc__ or "").split())
+
+
+@pytest.mark.parametrize(
+    "mode",
+    [{"cbd": False}, {"beta_start": 0.0, "beta_final": 0.0}],
+    ids=["no-cbd", "beta-zero"],
+)
+def test_explore_belief_without_beliefs_is_plain_epsilon_greedy(
+    tmp_path: Path, mode: dict[str, Any]
+) -> None:
+    """With no store, or β = 0, eq. 7's exploratory policy is the uniform one: the same run."""
+    always = {"start_e": 1.0, "end_e": 1.0, **mode}  # every action is exploratory
+    belief = cbd_dqn.main(tiny_args(tmp_path, run_name="belief", explore="belief", **always))
+    uniform = cbd_dqn.main(tiny_args(tmp_path, run_name="uniform", explore="uniform", **always))
+    for key in ("charts/episodic_return", "losses/td_loss"):
+        assert values(belief["run_dir"], key) == values(uniform["run_dir"], key)
+    assert len(set(values(uniform["run_dir"], "charts/episodic_length"))) > 3  # really random
+
+
+def test_explore_belief_draws_from_the_prior_at_beta_one(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """β = 1 and ε = 1: every action is a draw from P_k(·|s_t), the wrapper's reported prior."""
+    drawn: list[tuple[np.ndarray, np.ndarray]] = []
+    original = cbd_dqn.sample_categorical
+
+    def recording(probs: torch.Tensor, uniform: torch.Tensor) -> torch.Tensor:
+        out = original(probs, uniform)
+        drawn.append((probs.numpy().copy(), out.numpy().copy()))
+        return out
+
+    monkeypatch.setattr(cbd_dqn, "sample_categorical", recording)
+    cbd_dqn.main(
+        tiny_args(
+            tmp_path, explore="belief", start_e=1.0, end_e=1.0, beta_start=1.0, beta_final=1.0,
+            beta_schedule="constant",
+        )
+    )  # fmt: skip
+    probs = np.concatenate([p for p, _ in drawn])
+    assert np.allclose(probs.sum(axis=1), 1.0)
+    assert np.abs(probs - 0.5).max() > 0.05  # the fitted beliefs, not the uniform policy
+
+
+class StartThreeEnv(gym.Env):
+    """Actions are Discrete(2, start=3): 3 and 4 (rewarded). Any other action is an error."""
+
+    observation_space = gym.spaces.Box(-1.0, 1.0, (2,), np.float32)
+    action_space = gym.spaces.Discrete(2, start=3)
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        self.t = 0
+        return self.np_random.uniform(-1, 1, 2).astype(np.float32), {}
+
+    def step(self, action: int):
+        if not self.action_space.contains(action):
+            raise ValueError(f"invalid action {action!r} for {self.action_space}")
+        self.t += 1
+        obs = self.np_random.uniform(-1, 1, 2).astype(np.float32)
+        return obs, float(action == 4), False, self.t >= 10, {}
+
+
+@pytest.mark.parametrize("mode", [{}, {"cbd": False}, {"explore": "belief"}])
+def test_discrete_actions_with_a_start_offset(tmp_path: Path, mode: dict[str, Any]) -> None:
+    """Training, evaluation and --eval-only all send actions in start..start+n-1."""
+    gym.register("CbdTestStartThree-v0", entry_point=StartThreeEnv)
+    try:
+        out = cbd_dqn.main(
+            tiny_args(tmp_path, env_id="CbdTestStartThree-v0", save_model=True, **mode)
+        )
+        # The greedy agent has learnt index 1 (action 4, rewarded); an offset dropped in
+        # evaluation would send 0 or 1, which the env rejects.
+        assert values(out["run_dir"], "eval/episodic_return")[-1] == 10.0
+        model = str(Path(out["run_dir"]) / "model.pt")
+        again = cbd_dqn.main(
+            tiny_args(
+                tmp_path,
+                env_id="CbdTestStartThree-v0",
+                run_name="ev",
+                eval_only=True,
+                load_model=model,
+            )
+        )
+        assert again["eval/episodic_return"] == pytest.approx(out["eval/episodic_return"])
+    finally:
+        gym.registry.pop("CbdTestStartThree-v0")
+
+
 def test_determinism(tmp_path: Path) -> None:
     a = cbd_dqn.main(tiny_args(tmp_path, run_name="a", explore="belief"))
     b = cbd_dqn.main(tiny_args(tmp_path, run_name="b", explore="belief"))
@@ -197,10 +322,6 @@ def test_save_load_evaluate(tmp_path: Path) -> None:
     store = BeliefStore.load(run_dir / "beliefs.npz", env.observation_space, env.action_space)
     assert store.n_observed == 600 and len(store.summary()) == 4
     # The saved network reproduces the final evaluation (same eval seeds).
-    returns = cbd_dqn.evaluate_saved_model(
-        str(run_dir / "model.pt"), "CartPole-v1", eval_episodes=3, seed=3 + 100_000
-    )
-    assert returns.mean() == pytest.approx(out["eval/episodic_return"])
     summary = cbd_dqn.main(
         tiny_args(
             tmp_path,
@@ -244,7 +365,7 @@ def test_bad_env_and_model(tmp_path: Path) -> None:
     bogus = tmp_path / "bogus.pt"
     torch.save({"weights": torch.zeros(1)}, bogus)
     with pytest.raises(ValueError, match="not a cbd_dqn model.pt"):
-        cbd_dqn.evaluate_saved_model(str(bogus), "CartPole-v1", eval_episodes=1)
+        cbd_dqn.main(tiny_args(tmp_path, eval_only=True, load_model=str(bogus)))
 
 
 def test_cli_rejects_unknown_smoothing() -> None:

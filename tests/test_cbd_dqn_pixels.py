@@ -13,7 +13,7 @@ import pytest
 import torch
 
 from cbd_wrappers import BeliefStore, PixelFeaturizer
-from cleanrl_cbd import cbd_dqn
+from cleanrl_cbd import cbd_dqn, common
 
 IMAGE_ENV = "CbdTestImage-v0"
 
@@ -123,22 +123,22 @@ class Captured:
     "env_kwargs", [{}, {"channels": 1}, {"channels": 0}], ids=["rgb", "hw1", "hw"]
 )
 def test_images_become_grayscale_84x84_frame_stacks(env_kwargs: dict[str, Any]) -> None:
-    env = cbd_dqn.make_env(IMAGE_ENV, 0, 0, False, "", env_kwargs)()
+    env = common.env_thunk(IMAGE_ENV, 0, 0, env_kwargs)()
     assert env.observation_space == gym.spaces.Box(0, 255, (4, 84, 84), np.uint8)
     obs, _ = env.reset(seed=0)
     assert obs.shape == (4, 84, 84) and obs.dtype == np.uint8 and obs.max() == 255
     env.close()
-    two = cbd_dqn.make_env(IMAGE_ENV, 0, 0, False, "", env_kwargs, frame_stack=2)()
+    two = common.env_thunk(IMAGE_ENV, 0, 0, env_kwargs, frame_stack=2)()
     assert two.observation_space.shape == (2, 84, 84)
 
 
 def test_unsupported_image_layout_is_a_clear_error() -> None:
     with pytest.raises(TypeError, match=r"\(H, W, 3\)"):
-        cbd_dqn.make_env(IMAGE_ENV, 0, 0, False, "", {"channels": 4})()
+        common.env_thunk(IMAGE_ENV, 0, 0, {"channels": 4})()
 
 
 def test_vector_observations_are_not_preprocessed() -> None:
-    env = cbd_dqn.make_env("CartPole-v1", 0, 0, False, "")()
+    env = common.env_thunk("CartPole-v1", 0, 0)()
     assert env.observation_space.shape == (4,)
     assert not cbd_dqn.QNetwork(env.observation_space, 2).pixels
 
@@ -234,8 +234,11 @@ def test_save_load_evaluate_pixels(tmp_path: Path) -> None:
     model = Path(out["run_dir"]) / "model.pt"
     meta = torch.load(model, weights_only=True)["meta"]
     assert meta["env_kwargs"] == {"n_positions": 5} and meta["frame_stack"] == 3
-    returns = cbd_dqn.evaluate_saved_model(str(model), IMAGE_ENV, eval_episodes=2, seed=5 + 100_000)
-    assert returns.mean() == pytest.approx(out["eval/episodic_return"])
+    # --eval-only rebuilds the env from the model's meta (no --env-kwargs or --frame-stack given).
+    summary = cbd_dqn.main(
+        tiny_args(tmp_path, run_name="ev", eval_only=True, load_model=str(model))
+    )
+    assert summary["eval/episodic_return"] == pytest.approx(out["eval/episodic_return"])
     frames = gym.spaces.Box(0, 255, (3, 84, 84), np.uint8)
     store = BeliefStore.load(Path(out["run_dir"]) / "beliefs.npz", frames, gym.spaces.Discrete(3))
     assert isinstance(store.ccf.featurizer, PixelFeaturizer)
