@@ -66,8 +66,8 @@ class OnlineKMeans:
         if self.centroids is None:
             return np.zeros(len(features), dtype=np.int64)
         with self.threads.scope(features.size * self.n_categories):
-            scores = features @ self._neg2_ct
-        scores += self._c_sq
+            scores = np.dot(features, self._neg2_ct)
+        scores += self._c_sq[None]
         return scores.argmin(axis=1)
 
     def fused(self, linear: tuple[np.ndarray, np.ndarray] | None) -> tuple[np.ndarray, np.ndarray]:
@@ -249,6 +249,8 @@ class ConceptualCategories:
         self._since_refit = 0
         self._scores: tuple[np.ndarray, np.ndarray] | None = None
         self._scores_at = -1
+        self._work_per_row = 0
+        self._min_work = 0
 
     @property
     def fitted(self) -> bool:
@@ -270,31 +272,46 @@ class ConceptualCategories:
         pass of its own: a non-finite input makes every one of its row's scores non-finite.
         """
         z = self.featurizer.pre(obs)
-        scores = self._score(z)
-        if scores is None:
+        return z, self.assign_pre(z)
+
+    def assign_pre(self, z: np.ndarray) -> np.ndarray:
+        """The nearest-centroid search on featuriser inputs ``z``: (B,) int64, ``-1`` before the
+        first fit (raising ``ValueError`` for non-finite rows, see :meth:`encode`)."""
+        if self._scores_at != self.kmeans.n_fits:
+            self._refresh_scores()
+        fused = self._scores
+        if fused is None:
             if z.dtype.kind == "f" and not np.isfinite(z).all():
                 raise ValueError("observations contain NaN or inf")
-            return z, np.full(len(z), -1, dtype=np.int64)
+            return np.full(len(z), -1, dtype=np.int64)
+        w, c = fused  # c is (1, K): adding a row is much cheaper than broadcasting a vector
+        n = len(z)
+        if n * self._work_per_row < self._min_work:  # too small for BLAS to thread
+            scores = np.dot(z, w)  # np.dot: less per-call overhead than the @ ufunc
+        else:
+            with self.threads.scope(n * self._work_per_row):
+                scores = np.dot(z, w)
+        scores += c
         k = scores.argmin(axis=1)
-        if len(k) and not math.isfinite(scores.min()):
+        # Every score of a non-finite row is non-finite, so its argmin lands on a non-finite one;
+        # for a single row that one score is all there is to check.
+        worst = scores[0, k[0]] if n == 1 else (scores.min() if n else 0.0)
+        if not math.isfinite(worst):
             if z.dtype.kind == "f" and not np.isfinite(z).all():
                 raise ValueError("observations contain NaN or inf")
             raise ValueError("observations are too large: their category scores overflow")
-        return z, k
+        return k
 
-    def _score(self, z: np.ndarray) -> np.ndarray | None:
-        """(B, K) scores whose row-wise argmin is the nearest centroid; ``None`` before a fit."""
-        if self._scores_at != self.kmeans.n_fits:
-            fitted = self.kmeans.centroids is not None
-            self._scores = self.kmeans.fused(self.featurizer.linear()) if fitted else None
-            self._scores_at = self.kmeans.n_fits
-        if self._scores is None:
-            return None
-        w, c = self._scores
-        with self.threads.scope(z.size * self.n_categories):
-            scores = z @ w
-        scores += c
-        return scores
+    def _refresh_scores(self) -> None:
+        """The fused (W, c) of the current centroids (one product per assignment)."""
+        fitted = self.kmeans.centroids is not None
+        self._scores = None
+        if fitted:
+            w, c = self.kmeans.fused(self.featurizer.linear())
+            self._scores = (w, np.ascontiguousarray(np.reshape(c, (1, -1))))
+        self._scores_at = self.kmeans.n_fits
+        self._work_per_row = 0 if self._scores is None else self._scores[0].size
+        self._min_work = self.threads.min_work if self.threads.n_threads else 1 << 62
 
     def categorize(self, obs: Any) -> np.ndarray:
         """(B, ...) observations -> (B,) int64 categories (0 before the first fit). Changes
@@ -322,10 +339,8 @@ class ConceptualCategories:
             return self._first_fit()
         if n and k.min() < 0:
             late = k < 0
-            scores = self._score(z[late])
-            assert scores is not None
             k = k.copy()
-            k[late] = scores.argmin(axis=1)
+            k[late] = self.assign_pre(z[late])
         self.n_seen += n
         self._credit(self._features(z), k)
         return k, payload

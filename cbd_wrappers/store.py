@@ -20,7 +20,12 @@ from gymnasium import spaces
 
 from cbd_wrappers.beliefs import FrequencyBelief, GaussianBelief
 from cbd_wrappers.categories import ConceptualCategories
-from cbd_wrappers.features import FeaturizerFn, batch_length, make_featurizer
+from cbd_wrappers.features import (
+    FeaturizerFn,
+    RunningNormalizer,
+    batch_length,
+    make_featurizer,
+)
 from cbd_wrappers.threads import DEFAULT_THREADS, ThreadLimit
 
 FORMAT = "cbd-rl/belief-store"
@@ -142,10 +147,13 @@ class BeliefStore:
             seed=self.seed,
             threads=self._threads,
         )
+        self._flat_input = isinstance(self.ccf.featurizer, RunningNormalizer)
         self._action_shape = tuple(action_space.shape or ())
         self._action_start = int(getattr(action_space, "start", 0))
         self._n_choices = int(getattr(action_space, "n", 0))
         self._obs_shape = tuple(observation_space.shape or ())
+        self._obs_ndim = len(self._obs_shape) + 1
+        self._custom_featurizer = self._featurizer_kind == "custom"
         self._obs_range: tuple[Any, Any] | None = None
         if isinstance(observation_space, spaces.Discrete):
             start = int(observation_space.start)
@@ -157,6 +165,7 @@ class BeliefStore:
             )
         elif isinstance(observation_space, spaces.MultiBinary):
             self._obs_range = (0, 2)
+        self._plain_layout = not self._custom_featurizer and self._obs_range is None
         self.frozen = False
         self._torch_cache: dict[str, Any] = {}
         self._feeders: weakref.WeakSet[Any] = weakref.WeakSet()
@@ -191,6 +200,7 @@ class BeliefStore:
     @threads.setter
     def threads(self, n_threads: int | None) -> None:
         self._threads.n_threads = ThreadLimit(n_threads).n_threads
+        self.ccf._scores_at = -1  # re-read the limit on the next assignment
 
     def attach(self, feeder: Any) -> None:
         """Register an object whose ``flush()`` credits pairs it holds back (a wrapper's batch),
@@ -215,8 +225,21 @@ class BeliefStore:
         """Validate and categorise a batch once: ``(z, k)`` (see
         :meth:`ConceptualCategories.encode`); ``k`` is ``-1`` before the first fit, where the
         reported category is 0. Changes nothing."""
-        self._check_layout(obs)
-        return self.ccf.encode(obs)
+        if self._custom_featurizer:  # any batch the callable takes (dicts, tuples...)
+            batch_length(obs)
+            return self.ccf.encode(obs)
+        x = obs if type(obs) is np.ndarray else np.asarray(obs)
+        if not (
+            self._plain_layout
+            and x.shape[1:] == self._obs_shape
+            and x.ndim == self._obs_ndim
+            and x.dtype.kind == "f"
+        ):  # a float batch of the right shape needs no more checks here (see _check_layout)
+            self._check_layout(x)
+        ccf = self.ccf
+        # A normaliser's input is the flat batch itself (its pre() is a reshape).
+        z = x if self._flat_input and x.ndim == 2 else ccf.featurizer.pre(x)
+        return z, ccf.assign_pre(z)
 
     def categorize(self, obs: Any) -> np.ndarray:
         """(B, *obs_shape) observations -> (B,) int64 categories. Changes nothing."""
@@ -338,14 +361,15 @@ class BeliefStore:
     def _check_layout(self, obs: Any) -> int:
         """:meth:`check_observations` but for finiteness, which :meth:`encode` checks on the
         scores it computes anyway; return B."""
-        if self._featurizer_kind == "custom":
+        if self._custom_featurizer:
             return batch_length(obs)
-        x = np.asarray(obs)
-        if x.shape[1:] != self._obs_shape or x.ndim != len(self._obs_shape) + 1:
-            shape = ", ".join(map(str, self._obs_shape))
+        x = obs if type(obs) is np.ndarray else np.asarray(obs)
+        shape = x.shape
+        if shape[1:] != self._obs_shape or len(shape) != self._obs_ndim:
+            expected = ", ".join(map(str, self._obs_shape))
             raise ValueError(
-                f"observations must have shape (B, {shape}) for {self.observation_space}, "
-                f"got {x.shape}; pass obs[None] for a single observation"
+                f"observations must have shape (B, {expected}) for {self.observation_space}, "
+                f"got {shape}; pass obs[None] for a single observation"
             )
         kind = x.dtype.kind
         if kind not in "biuf":
@@ -356,7 +380,7 @@ class BeliefStore:
                 raise ValueError("discrete observations must be integers")
             if x.size and ((x < low).any() or (x >= high).any()):
                 raise ValueError(f"observations out of range for {self.observation_space}")
-        return len(x)
+        return shape[0]
 
     def check_actions(self, actions: Any, n: int) -> np.ndarray:
         """Raise ``ValueError`` unless ``actions`` is a valid batch of ``n``; return them checked.

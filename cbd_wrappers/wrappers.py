@@ -234,10 +234,19 @@ class CBDBeliefWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         # were, and the credit later trusts it.
         store.check_action(executed)
         obs, reward, terminated, truncated, info = self.env.step(executed)
+        rows = self._rows
         if not store.frozen:
-            self._rows.act_one(executed)  # completes the pair of the previous observation
+            rows.act_one(executed)  # completes the pair of the previous observation
             self.num_steps += 1
-        category = self._category = self._categorize(obs)
+        # _categorize(obs), written out: this is the per-step hot path.
+        z, k = store.encode(obs[None] if type(obs) is np.ndarray else np.asarray(obs)[None])
+        n = rows.n
+        rows.z[n] = z[0]  # type: ignore[index]  # allocated by reset()
+        category = int(k[0])
+        rows.k[n] = category
+        if category < 0:  # not categorised yet: reported as 0
+            category = 0
+        self._category = category
         info["cbd"] = {
             "category": category,
             "prior": store._prior_row(category),
