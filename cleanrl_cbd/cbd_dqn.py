@@ -373,17 +373,17 @@ def main(args: Args) -> dict[str, Any]:
     # TRY NOT TO MODIFY: start the game
     obs, info = envs.reset(seed=args.seed)
     while global_step < args.total_timesteps:
-        # ALGO LOGIC: ε-greedy; both uniforms are drawn every step, so both modes use the RNG alike
+        # ALGO LOGIC: ε-greedy; both uniforms are drawn every step: both modes use the RNG alike
         frac_e = min(global_step / (args.exploration_fraction * args.total_timesteps), 1.0)
         epsilon = args.start_e + frac_e * (args.end_e - args.start_e)
         beta, temp = beta_schedule(global_step), temperature(global_step)
-        explore_mask = rng.random(args.num_envs) < epsilon
-        uniform_draw = torch.from_numpy(rng.random(args.num_envs))
-        explore_probs = uniform_policy
-        if args.explore == "belief" and store is not None:
-            prior_now = torch.as_tensor(info["cbd"]["prior"])  # P_k(·|s_t)
+        explore_mask, uniforms = rng.random(args.num_envs) < epsilon, rng.random(args.num_envs)
+        if args.explore == "belief" and store is not None and beta > 0 and explore_mask.any():
+            prior_now = torch.as_tensor(info["cbd"]["prior"])  # eq. 7 with π = Uniform
             explore_probs = mixture_probs(uniform_policy, prior_now, beta)
-        actions = sample_categorical(explore_probs, uniform_draw).numpy()
+            actions = sample_categorical(explore_probs, torch.from_numpy(uniforms)).numpy()
+        else:  # the uniform draw itself (what eq. 7 gives at β = 0), without torch's overhead
+            actions = np.minimum((uniforms * n_actions).astype(np.int64), n_actions - 1)
         if not explore_mask.all():  # no Q-network forward when every env explores
             with torch.no_grad():
                 greedy = q_network(torch.as_tensor(obs, device=device)).argmax(dim=1).cpu().numpy()
