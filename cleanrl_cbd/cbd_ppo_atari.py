@@ -47,8 +47,7 @@ from cleanrl_cbd import common
 
 @dataclass
 class Args(common.RunArgs):
-    """The flags of CBDPPO and PPO, after the run flags of ``common.RunArgs`` (``--seed``,
-    ``--cuda``, ``--threads``, ``--track``, ``--capture-video``, ``--save-model``, ...)."""
+    """CBDPPO and PPO on Atari (the run flags first: common.RunArgs, shared by the scripts)."""
 
     exp_name: str = "cbd_ppo_atari"
     """the name of this experiment"""
@@ -121,7 +120,7 @@ class Args(common.RunArgs):
     eval_episodes: int = 8
     """episodes of each evaluation, one per eval env (0: no evaluation)"""
     eval_epsilon: float = 0.05
-    """evaluation is ε-greedy on the argmax of b (the DQN / Machado et al. Atari protocol)"""
+    """ε of the ε-greedy evaluation on the argmax of b (DQN / Machado et al.; own RNG from seed)"""
     eval_every: int = 0
     """agent steps between evaluations during training (0: only at the end)"""
     eval_max_steps: int = 27_000
