@@ -9,7 +9,7 @@ import numpy as np
 from sklearn.cluster import MiniBatchKMeans
 
 from cbd_wrappers.features import StatefulFeaturizer
-from cbd_wrappers.threads import ThreadLimit
+from cbd_wrappers.threads import MIN_WORK_ONE_ROW, ThreadLimit
 
 
 class OnlineKMeans:
@@ -251,6 +251,7 @@ class ConceptualCategories:
         self._scores_at = -1
         self._work_per_row = 0
         self._min_work = 0
+        self._min_work_one_row = 0
 
     @property
     def fitted(self) -> bool:
@@ -286,10 +287,11 @@ class ConceptualCategories:
             return np.full(len(z), -1, dtype=np.int64)
         w, c = fused  # c is (1, K): adding a row is much cheaper than broadcasting a vector
         n = len(z)
-        if n * self._work_per_row < self._min_work:  # too small for BLAS to thread
+        if n * self._work_per_row < (self._min_work if n > 1 else self._min_work_one_row):
+            # too small for BLAS to thread
             scores = np.dot(z, w)  # np.dot: less per-call overhead than the @ ufunc
         else:
-            with self.threads.scope(n * self._work_per_row):
+            with self.threads.limit():
                 scores = np.dot(z, w)
         scores += c
         k = scores.argmin(axis=1)
@@ -312,6 +314,7 @@ class ConceptualCategories:
         self._scores_at = self.kmeans.n_fits
         self._work_per_row = 0 if self._scores is None else self._scores[0].size
         self._min_work = self.threads.min_work if self.threads.n_threads else 1 << 62
+        self._min_work_one_row = min(self._min_work, MIN_WORK_ONE_ROW)
 
     def categorize(self, obs: Any) -> np.ndarray:
         """(B, ...) observations -> (B,) int64 categories (0 before the first fit). Changes

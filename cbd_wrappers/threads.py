@@ -27,9 +27,12 @@ from __future__ import annotations
 import threading
 from typing import Any
 
-# Below this many multiply-adds OpenBLAS runs a product on the calling thread anyway (its own
-# threshold for gemm is 65536 * GEMM_MULTITHREAD_THRESHOLD = 262144; for gemv 9216).
-MIN_WORK = 8_192
+# Below these many multiply-adds OpenBLAS runs a product on the calling thread anyway: its own
+# thresholds are 65536 * GEMM_MULTITHREAD_THRESHOLD (4) for a matrix product and 2304 * 4 for a
+# matrix-vector product (one observation). Entering a limit costs a few microseconds, so calls
+# below them skip it.
+MIN_WORK = 262_144
+MIN_WORK_ONE_ROW = 9_216
 DEFAULT_THREADS = 1
 
 _lock = threading.Lock()
@@ -117,6 +120,10 @@ class ThreadLimit:
         if self.n_threads is None or work < self.min_work:
             return _NO_SCOPE
         return self._blas
+
+    def limit(self) -> _Scope | _NoScope:
+        """The BLAS limit whatever the size of the call (the caller decided it may thread)."""
+        return _NO_SCOPE if self.n_threads is None else self._blas
 
     def fit_scope(self) -> _Scope | _NoScope:
         return _NO_SCOPE if self.n_threads is None else self._all
