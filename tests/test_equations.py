@@ -73,19 +73,20 @@ def test_gaussian_posterior_with_n_observations_is_table_2_row():
 
 
 def test_gaussian_belief_posterior_predictive_by_hand():
-    b = GaussianBelief(n_categories=2, action_dim=2, prior_mean=0.0, prior_var=4.0, var_floor=1e-3)
+    b = GaussianBelief(
+        n_categories=2, action_dim=2, prior_mean=0.0, prior_var=4.0, var_floor=1e-3, prior_count=1
+    )
     # category 1 sees three 2-D actions
     acts = np.array([[1.0, -2.0], [2.0, -2.0], [3.0, -2.0]])
     b.update(np.array([1, 1, 1]), acts)
     mean, var = b.prior(np.array([0, 1]))
-    # dim 0: x̄ = 2, s² = 2/3 ; posterior var = 1/(1/4 + 3/(2/3)) = 1/4.75 ; mean = var·(3·2/(2/3))
-    post_var0 = 1 / (0.25 + 4.5)
-    post_mean0 = post_var0 * 9.0
-    # dim 1: s² = 0 -> floored to 1e-3 ; posterior var = 1/(0.25 + 3000)
-    post_var1 = 1 / (0.25 + 3000.0)
-    post_mean1 = post_var1 * (3 * -2.0 / 1e-3)
+    # within-category variance, shrunk to the prior by one pseudo-action of variance 4:
+    # dim 0: M2 = 2, s² = (4 + 2)/(1 + 3) = 1.5 ; dim 1: M2 = 0, s² = 4/4 = 1
+    # posterior over the mean: var = 1/(1/4 + 3/s²), mean = var·(Σa/s²)
+    post_var0, post_var1 = 1 / (0.25 + 3 / 1.5), 1 / (0.25 + 3 / 1.0)
+    post_mean0, post_mean1 = post_var0 * (6.0 / 1.5), post_var1 * (-6.0 / 1.0)
     np.testing.assert_allclose(mean[1], [post_mean0, post_mean1], rtol=1e-5)
-    np.testing.assert_allclose(var[1], [post_var0 + 2 / 3, post_var1 + 1e-3], rtol=1e-5)
+    np.testing.assert_allclose(var[1], [post_var0 + 1.5, post_var1 + 1.0], rtol=1e-5)
     # an unseen category keeps the base prior: N(0, 4) plus the prior spread 4 -> predictive 8
     np.testing.assert_allclose(mean[0], [0.0, 0.0])
     np.testing.assert_allclose(var[0], [8.0, 8.0], rtol=1e-6)
