@@ -381,11 +381,12 @@ def main(args: Args) -> dict[str, Any]:
         # ALGO LOGIC: training.
         if global_step > args.learning_starts:
             data = rb.sample(args.batch_size)
-            # One categorisation per batch serves the target, the actor and the log.
-            k = categorize(store, np.concatenate([data.obs_np, data.next_obs_np]))
-            k_obs, k_next = k[: args.batch_size], k[args.batch_size :]
-            prior = belief_prior(store, k_obs, act_dim, device)
-            k_target = k_next if args.prior_state == "next" else k_obs
+            # Categories under the current centroids (refits move them), of the rows in use only:
+            # the cost grows with the rows, and s is needed only when the actor trains.
+            actor_updated = iteration % args.policy_frequency == 0
+            current = args.prior_state == "current"
+            k_obs = categorize(store, data.obs_np) if actor_updated or current else None
+            k_target = k_obs if current else categorize(store, data.next_obs_np)
             target_prior = belief_prior(store, k_target, act_dim, device)
             with torch.no_grad():
                 next_actions, next_log_pi, _ = actor.get_action(data.next_obs, target_prior, beta)
@@ -406,8 +407,8 @@ def main(args: Args) -> dict[str, Any]:
             qf_loss.backward()
             q_optimizer.step()
 
-            actor_updated = iteration % args.policy_frequency == 0
             if actor_updated:  # TD3-style delayed update
+                prior = belief_prior(store, k_obs, act_dim, device)
                 for _ in range(args.policy_frequency):  # compensate for the delay
                     pi, log_pi, _ = actor.get_action(data.obs, prior, beta)
                     qf1_pi = qf1(data.obs, pi)

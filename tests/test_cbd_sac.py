@@ -278,8 +278,8 @@ def test_tiny_belief_variance_run_stays_finite(tmp_path: Path) -> None:
 def test_one_categorisation_per_step_and_per_batch(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    """The script reuses the wrapper's category of the current observation and categorises each
-    replay batch once (its observations and next observations together)."""
+    """The script reuses the wrapper's category of the current observation, and categorises a
+    replay batch's next observations at each update and its observations when the actor trains."""
     calls: list[int] = []
     categorize = BeliefStore.categorize
 
@@ -290,10 +290,16 @@ def test_one_categorisation_per_step_and_per_batch(
     monkeypatch.setattr(BeliefStore, "categorize", counting)
     args = tiny_args(tmp_path, eval_episodes=0)
     result = sac.main(args)
-    batch_calls = [n for n in calls if n == 2 * args.batch_size]
-    assert len(batch_calls) == result["n_updates"]
+    batch_calls = [n for n in calls if n == args.batch_size]
+    actor_updates = (result["n_updates"] + 1) // args.policy_frequency
+    assert len(batch_calls) == result["n_updates"] + actor_updates
     # What is left is the wrapper's own work: at most one call per reset and per step.
     assert len(calls) - len(batch_calls) <= args.total_timesteps + 1
+
+
+def test_prior_state_current_trains(tmp_path: Path) -> None:
+    args = tiny_args(tmp_path, prior_state="current")
+    _assert_trained(sac.main(args), args)
 
 
 def test_bad_input_gives_clear_errors(tmp_path: Path) -> None:
