@@ -1,0 +1,854 @@
+"""Throughput side by side: the scripts with CBD on and off, SB3 and CleanRL, one process at a time.
+
+Every configuration is a subprocess: a script of ``cleanrl_cbd/`` (``--cbd`` / ``--no-cbd``), the
+same algorithm in Stable-Baselines3 (``python -m benchmarks.speed --sb3-child SPEC``, the same
+venv) or CleanRL's own script through ``../shared/anchors/cleanrl/run.sh`` (its own Gymnasium-0.29
+venv, built on first use). Runs are interleaved (one round over all configurations per repeat),
+never in parallel, with the user's environment variables untouched (no thread pinning). Each run
+writes into a temporary ``--output-dir`` that is removed afterwards.
+
+Two speeds are kept per run: the program's own SPS (the scripts' ``charts/SPS``, training steps
+per second of the training loop without evaluation; CleanRL's last ``SPS: N``; SB3's steps over
+the seconds of ``learn()``) and the wall clock of the whole process (start-up and final
+evaluation included). Ratios use the median of the programs' own SPS; wall-clock ratios sit beside
+them. The report (markdown) and the raw data (JSON, same name) go to ``--out``.
+
+Example:
+    python -m benchmarks.speed                                  # everything, 3 repeats
+    python -m benchmarks.speed --only dqn,main --repeats 5
+    python -m benchmarks.speed --quick --only dqn-cleanrl --no-anchors --out /tmp/speed.md
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import importlib.metadata
+import json
+import math
+import os
+import platform
+import re
+import shlex
+import shutil
+import signal
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from collections.abc import Iterable, Sequence
+from dataclasses import asdict, dataclass, field
+from typing import Any, Literal
+
+# As in benchmarks/run.py; importing that module loads cbd_wrappers, which would add to the wall
+# clock of the SB3 children (they run this module).
+REPO_ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+Impl = Literal["cbd", "off", "sb3", "cleanrl"]
+CLEANRL_RUN = os.path.normpath(
+    os.path.join(REPO_ROOT, "..", "shared", "anchors", "cleanrl", "run.sh")
+)
+CLEANRL_VENV = os.path.join(
+    os.environ.get("XDG_CACHE_HOME") or os.path.expanduser("~/.cache"), "cbd-anchors", "cleanrl"
+)
+RESULT_PREFIX = "SPEED_RESULT "  # the line an SB3 child prints its numbers on
+MAIN_JOB = "dqn-defaults/cbd"  # `python cleanrl_cbd/cbd_dqn.py` with nothing changed
+MAIN_WALL_GOAL_S = 75.0
+IMPL_LABEL = {
+    "cbd": "script --cbd",
+    "off": "script --no-cbd",
+    "sb3": "Stable-Baselines3",
+    "cleanrl": "CleanRL",
+}
+
+
+# ---------------------------------------------------------------------------- configurations
+@dataclass(frozen=True)
+class Config:
+    """One measured program at one setting.
+
+    ``argv`` follows the program: the script's path (``kind`` script), CleanRL's script name
+    (``cleanrl``) or nothing (``sb3``, whose child reads ``sb3``: algorithm, env and
+    hyperparameters).
+    """
+
+    setting: str
+    """the setting's key, e.g. ``dqn-cleanrl`` (configs of one setting are compared)"""
+    group: str
+    """what ``--only`` selects: dqn, sac or ppo"""
+    impl: Impl
+    argv: tuple[str, ...] = ()
+    steps: int = 0
+    """environment steps of the run"""
+    sb3: dict[str, Any] = field(default_factory=dict, hash=False, compare=False)
+    tags: tuple[str, ...] = ()
+    """further ``--only`` names (the main job also answers to ``main``)"""
+
+    @property
+    def name(self) -> str:
+        return f"{self.setting}/{self.impl}"
+
+    @property
+    def kind(self) -> str:
+        return {"cbd": "script", "off": "script"}.get(self.impl, self.impl)
+
+    def command(self, output_dir: str, cleanrl_run: str = CLEANRL_RUN) -> list[str]:
+        """The command line, with the run going into ``output_dir``."""
+        if self.kind == "script":
+            return [sys.executable, *self.argv, "--output-dir", output_dir, "--run-name", "run"]
+        if self.kind == "cleanrl":
+            return [cleanrl_run, *self.argv]
+        spec = json.dumps(self.sb3, sort_keys=True)
+        return [sys.executable, "-m", "benchmarks.speed", "--sb3-child", spec]
+
+    def display(self) -> str:
+        """The command as a user would type it (without the temporary output folder)."""
+        if self.kind == "script":
+            return shlex.join(["python", *self.argv])
+        if self.kind == "cleanrl":
+            return shlex.join(["../shared/anchors/cleanrl/run.sh", *self.argv])
+        return shlex.join(["python", "-m", "benchmarks.speed", "--sb3-child", json.dumps(self.sb3)])
+
+
+@dataclass(frozen=True)
+class Budgets:
+    """Step budgets of one benchmark run (full, or ``--quick`` for tests)."""
+
+    dqn_cleanrl: tuple[int, int]  # (total steps, learning_starts)
+    dqn_defaults: int | None  # None: the script's default (100k)
+    sac: tuple[int, int]
+    ppo: tuple[int, int, int]  # (num_envs, num_steps, total steps)
+
+
+FULL = Budgets(
+    dqn_cleanrl=(30_000, 10_000), dqn_defaults=None, sac=(3_000, 1_000), ppo=(8, 128, 8_192)
+)
+QUICK = Budgets(dqn_cleanrl=(1_200, 500), dqn_defaults=1_500, sac=(300, 150), ppo=(2, 64, 256))
+DQN_DEFAULT_STEPS = 100_000  # cbd_dqn.py's --total-timesteps
+SAC_ENVS = ("HalfCheetah-v5", "Humanoid-v5")
+PPO_ENV = "ALE/Breakout-v5"
+
+# SB3's DQN at the script's defaults: rl-baselines3-zoo's tuned CartPole DQN, the defaults of
+# benchmarks/sb3_train.py (not imported: it loads cbd_wrappers, and the wall clock would show it).
+SB3_DQN_ZOO: dict[str, Any] = {
+    "learning_rate": 2.3e-3,
+    "buffer_size": 100_000,
+    "learning_starts": 1_000,
+    "batch_size": 64,
+    "gamma": 0.99,
+    "target_update_interval": 10,
+    "train_freq": 256,
+    "gradient_steps": 128,
+    "exploration_fraction": 0.16,
+    "exploration_final_eps": 0.04,
+    "net_arch": (256, 256),
+}
+# SB3's DQN at CleanRL's DQN settings.
+SB3_DQN_CLEANRL = {
+    "learning_rate": 2.5e-4,
+    "buffer_size": 10_000,
+    "batch_size": 128,
+    "gamma": 0.99,
+    "target_update_interval": 500,  # SB3 counts environment steps here
+    "train_freq": 10,
+    "gradient_steps": 1,
+    "exploration_fraction": 0.5,
+    "exploration_final_eps": 0.05,
+    "net_arch": (120, 84),
+}
+
+
+def cleanrl_v4(env_id: str) -> str:
+    """CleanRL's Gymnasium 0.29 has MuJoCo ids up to v4: ``Humanoid-v5`` -> ``Humanoid-v4``."""
+    return re.sub(r"-v5$", "-v4", env_id)
+
+
+def dqn_configs(b: Budgets) -> list[Config]:
+    """cbd_dqn.py on CartPole-v1 at CleanRL's DQN settings and at its own defaults."""
+    script, env = "cleanrl_cbd/cbd_dqn.py", ("--env-id", "CartPole-v1")
+    steps, starts = b.dqn_cleanrl
+    budget = ("--total-timesteps", str(steps), "--learning-starts", str(starts))
+    # CleanRL's dqn.py defaults in the script's flags. The script counts its target period in
+    # gradient steps: one per 10 env steps, so CleanRL's 500 env steps are 50.
+    cleanrl = (
+        *budget,
+        "--learning-rate", "2.5e-4", "--buffer-size", "10000", "--batch-size", "128",
+        "--hidden-sizes", "120", "84", "--train-frequency", "10", "--gradient-steps", "1",
+        "--target-network-frequency", "50", "--start-e", "1", "--end-e", "0.05",
+        "--exploration-fraction", "0.5", "--eval-every", "0", "--eval-episodes", "1",
+    )  # fmt: skip
+    sb3_kwargs = {**SB3_DQN_CLEANRL, "learning_starts": starts}
+    sb3 = {"algo": "dqn", "env_id": "CartPole-v1", "steps": steps, "kwargs": sb3_kwargs}
+    configs = [
+        Config("dqn-cleanrl", "dqn", "cbd", (script, *cleanrl, "--cbd"), steps),
+        Config("dqn-cleanrl", "dqn", "off", (script, *cleanrl, "--no-cbd"), steps),
+        Config("dqn-cleanrl", "dqn", "sb3", steps=steps, sb3=sb3),
+        Config("dqn-cleanrl", "dqn", "cleanrl", ("dqn.py", *env, *budget), steps),
+    ]
+
+    # Script defaults: nothing but the output folder (and, for --quick, the budget). SB3 runs
+    # rl-baselines3-zoo's CartPole DQN (the script's defaults); CleanRL's dqn.py cannot take
+    # several gradient steps per phase, so it runs its own defaults.
+    steps = b.dqn_defaults or DQN_DEFAULT_STEPS
+    budget = () if b.dqn_defaults is None else ("--total-timesteps", str(steps))
+    # CleanRL prints SPS only once it learns: a quick budget must cross its learning_starts.
+    clean = ("dqn.py", *env, "--total-timesteps", str(steps))
+    clean += () if b.dqn_defaults is None else ("--learning-starts", str(starts))
+    sb3 = {"algo": "dqn", "env_id": "CartPole-v1", "steps": steps, "kwargs": {}}
+    return configs + [
+        Config("dqn-defaults", "dqn", "cbd", (script, *budget), steps, tags=("main",)),
+        Config("dqn-defaults", "dqn", "off", (script, *budget, "--no-cbd"), steps),
+        Config("dqn-defaults", "dqn", "sb3", steps=steps, sb3=sb3),
+        Config("dqn-defaults", "dqn", "cleanrl", clean, steps),
+    ]
+
+
+def sac_configs(b: Budgets) -> list[Config]:
+    """cbd_sac_continuous.py on HalfCheetah-v5 and Humanoid-v5 at a short budget."""
+    steps, starts = b.sac
+    configs = []
+    for env_id in SAC_ENVS:
+        setting = f"sac-{env_id}"
+        budget = ("--total-timesteps", str(steps), "--learning-starts", str(starts))
+        script = ("cleanrl_cbd/cbd_sac_continuous.py", "--env-id", env_id, *budget)
+        script += ("--eval-episodes", "0")
+        clean = ("sac_continuous_action.py", "--env-id", cleanrl_v4(env_id), *budget)
+        kwargs = {"learning_starts": starts}
+        sb3 = {"algo": "sac", "env_id": env_id, "steps": steps, "kwargs": kwargs}
+        configs += [
+            Config(setting, "sac", "cbd", (*script, "--cbd"), steps),
+            Config(setting, "sac", "off", (*script, "--no-cbd"), steps),
+            Config(setting, "sac", "sb3", steps=steps, sb3=sb3),
+            Config(setting, "sac", "cleanrl", clean, steps),
+        ]
+    return configs
+
+
+def ppo_configs(b: Budgets) -> list[Config]:
+    """cbd_ppo_atari.py on Breakout at a short budget (CleanRL's ppo_atari.py is not anchored)."""
+    n_envs, n_steps, steps = b.ppo
+    flags = ("--env-id", PPO_ENV, "--num-envs", str(n_envs), "--num-steps", str(n_steps))
+    script = ("cleanrl_cbd/cbd_ppo_atari.py", *flags, "--total-timesteps", str(steps))
+    kwargs = {"n_envs": n_envs, "n_steps": n_steps}
+    sb3 = {"algo": "ppo", "env_id": PPO_ENV, "steps": steps, "kwargs": kwargs}
+    return [
+        Config("ppo-Breakout", "ppo", "cbd", (*script, "--eval-episodes", "0", "--cbd"), steps),
+        Config("ppo-Breakout", "ppo", "off", (*script, "--eval-episodes", "0", "--no-cbd"), steps),
+        Config("ppo-Breakout", "ppo", "sb3", steps=steps, sb3=sb3),
+    ]
+
+
+def all_configs(quick: bool = False) -> list[Config]:
+    """Every configuration, in the order of one round."""
+    b = QUICK if quick else FULL
+    return [*dqn_configs(b), *sac_configs(b), *ppo_configs(b)]
+
+
+def select(configs: Iterable[Config], only: Sequence[str], anchors: bool = True) -> list[Config]:
+    """Configurations whose group, setting, name or tag is in ``only`` (all when empty)."""
+    chosen = []
+    for c in configs:
+        names = {c.group, c.setting, c.name, *c.tags}
+        if only and not names & set(only):
+            continue
+        if not anchors and c.impl in ("sb3", "cleanrl"):
+            continue
+        chosen.append(c)
+    return chosen
+
+
+# ---------------------------------------------------------------------------- one measurement
+@dataclass
+class Measurement:
+    """One run of one configuration."""
+
+    config: str
+    repeat: int
+    ok: bool
+    wall_s: float
+    sps: float | None = None
+    """the program's own steps per second"""
+    eval_return: float | None = None
+    error: str | None = None
+
+
+def last_number(text: str, pattern: str) -> float | None:
+    """The last match of ``pattern``'s group 1 in ``text`` as a float (None if none).
+
+    >>> last_number("SPS: 10\\nSPS: 12\\n", r"SPS: (\\d+)")
+    12.0
+    """
+    matches = re.findall(pattern, text)
+    return float(matches[-1]) if matches else None
+
+
+def script_result(run_dir: str) -> tuple[float | None, float | None]:
+    """(SPS, final eval return) of a script's run: the ``DONE`` summary, else ``metrics.jsonl``."""
+    from benchmarks.report import read_metrics
+
+    summary: dict[str, Any] = {}
+    done = os.path.join(run_dir, "DONE")
+    try:
+        with open(done, encoding="utf-8") as fh:
+            summary = json.loads(fh.read() or "{}")
+    except (OSError, json.JSONDecodeError):
+        pass
+    sps, ret = summary.get("charts/SPS"), summary.get("eval/episodic_return")
+    metrics = os.path.join(run_dir, "metrics.jsonl")
+    records = read_metrics(metrics) if os.path.exists(metrics) else []
+    for record in reversed(records):
+        if sps is None and "charts/SPS" in record:
+            sps = record["charts/SPS"]
+        if ret is None and "eval/episodic_return" in record:
+            ret = record["eval/episodic_return"]
+    as_float = lambda x: None if x is None or not math.isfinite(float(x)) else float(x)
+    return as_float(sps), as_float(ret)
+
+
+def child_result(text: str) -> dict[str, Any] | None:
+    """The JSON an SB3 child printed after ``SPEED_RESULT``."""
+    for line in reversed(text.splitlines()):
+        if line.startswith(RESULT_PREFIX):
+            return json.loads(line[len(RESULT_PREFIX) :])
+    return None
+
+
+def measure(
+    config: Config, repeat: int, timeout: float, cleanrl_run: str = CLEANRL_RUN
+) -> tuple[Measurement, str]:
+    """Run ``config`` once in a fresh temporary output folder; return it and the output's tail."""
+    out = tempfile.mkdtemp(prefix="cbd-speed-")
+    log_path = os.path.join(out, "stdout.log")
+    try:
+        start = time.perf_counter()
+        with open(log_path, "w", encoding="utf-8") as log:
+            try:
+                proc = subprocess.run(
+                    config.command(out, cleanrl_run),
+                    cwd=REPO_ROOT,
+                    stdout=log,
+                    stderr=subprocess.STDOUT,
+                    timeout=timeout,
+                    check=False,
+                )
+                code: int | str = proc.returncode
+            except subprocess.TimeoutExpired:
+                code = f"timeout after {timeout:.0f}s"
+        wall = time.perf_counter() - start
+        with open(log_path, encoding="utf-8", errors="replace") as fh:
+            text = fh.read()
+        result = Measurement(config.name, repeat, ok=code == 0, wall_s=wall)
+        if config.kind == "script":
+            run_dir = os.path.join(out, "run")
+            result.sps, result.eval_return = script_result(run_dir)
+            result.ok = result.ok and os.path.exists(os.path.join(run_dir, "DONE"))
+        elif config.kind == "cleanrl":
+            result.sps = last_number(text, r"SPS: (\d+(?:\.\d+)?)")
+        else:
+            child = child_result(text)
+            result.sps = None if child is None else float(child["sps"])
+        if result.ok and result.sps is None:
+            result.ok = False
+        if not result.ok:
+            result.error = f"exit {code}; no SPS found" if code == 0 else f"exit {code}"
+        return result, text[-3000:]
+    finally:
+        shutil.rmtree(out, ignore_errors=True)
+
+
+# ---------------------------------------------------------------------------- SB3 child
+def sb3_model(spec: dict[str, Any]) -> Any:
+    """An SB3 DQN, SAC or PPO for ``spec`` (``algo``, ``env_id``, ``steps``, ``kwargs``)."""
+    algo, env_id, kwargs = spec["algo"], spec["env_id"], dict(spec.get("kwargs", {}))
+    seed = int(spec.get("seed", 1))
+    if algo == "dqn":
+        from stable_baselines3 import DQN
+        from stable_baselines3.common.env_util import make_vec_env
+
+        dqn = {**SB3_DQN_ZOO, **kwargs}
+        net_arch = list(dqn.pop("net_arch"))
+        env = make_vec_env(env_id, n_envs=1, seed=seed)
+        policy_kwargs = {"net_arch": net_arch}
+        return DQN("MlpPolicy", env, policy_kwargs=policy_kwargs, seed=seed, device="cpu", **dqn)
+    if algo == "sac":
+        from stable_baselines3 import SAC
+        from stable_baselines3.common.env_util import make_vec_env
+
+        # CleanRL's SAC as far as SB3 goes (one learning rate, actor updated every step), as in
+        # benchmarks/sb3_sac_reference.py.
+        sac = dict(buffer_size=1_000_000, batch_size=256, tau=0.005, gamma=0.99, train_freq=1)
+        sac |= dict(gradient_steps=1, ent_coef="auto", learning_rate=3e-4, **kwargs)
+        env = make_vec_env(env_id, n_envs=1, seed=seed)
+        policy_kwargs = {"net_arch": [256, 256]}
+        return SAC("MlpPolicy", env, policy_kwargs=policy_kwargs, seed=seed, device="cpu", **sac)
+    if algo == "ppo":
+        import ale_py
+        import gymnasium as gym
+        from stable_baselines3 import PPO
+        from stable_baselines3.common.env_util import make_atari_env
+        from stable_baselines3.common.vec_env import VecFrameStack
+
+        gym.register_envs(ale_py)
+        n_envs, n_steps = int(kwargs.pop("n_envs", 8)), int(kwargs.pop("n_steps", 128))
+        # v5 ids skip 4 frames themselves; SB3's AtariWrapper skips 4 more unless frameskip=1.
+        env = make_atari_env(env_id, n_envs=n_envs, seed=seed, env_kwargs={"frameskip": 1})
+        env = VecFrameStack(env, n_stack=4)
+        lr = lambda progress: 2.5e-4 * progress  # annealed to 0, as CleanRL's PPO
+        ppo = dict(n_steps=n_steps, batch_size=n_envs * n_steps // 4, n_epochs=4, learning_rate=lr)
+        ppo |= dict(clip_range=0.1, ent_coef=0.01, vf_coef=0.5, max_grad_norm=0.5, gae_lambda=0.95)
+        return PPO("CnnPolicy", env, seed=seed, device="cpu", verbose=0, **ppo, **kwargs)
+    raise ValueError(f"unknown SB3 algorithm {algo!r} (dqn, sac or ppo)")
+
+
+def sb3_child(spec: dict[str, Any]) -> dict[str, float]:
+    """Build the model, time ``learn()`` and print ``SPEED_RESULT {"sps": ..., "learn_s": ...}``."""
+    model = sb3_model(spec)
+    start = time.perf_counter()
+    model.learn(int(spec["steps"]))
+    seconds = time.perf_counter() - start
+    result = {"sps": model.num_timesteps / seconds, "learn_s": seconds}
+    print(RESULT_PREFIX + json.dumps(result), flush=True)
+    return result
+
+
+# ---------------------------------------------------------------------------- CleanRL's venv
+def prepare_cleanrl(run_sh: str, mujoco: bool = True, timeout: float = 3_600) -> tuple[bool, str]:
+    """Make sure CleanRL's venv exists (``run.sh`` builds it on first use); (ready, message).
+
+    With ``mujoco``, also the one package of Gymnasium 0.29's ``mujoco`` extra that ``run.sh``
+    leaves out (``imageio``, imported by every MuJoCo env), installed into that venv with pip.
+    """
+    if not os.path.exists(run_sh):
+        return False, f"CleanRL anchors skipped: {run_sh} does not exist"
+    python = os.path.join(CLEANRL_VENV, "bin", "python")
+    if not os.path.exists(os.path.join(CLEANRL_VENV, ".ok")):
+        print(f"building CleanRL's venv in {CLEANRL_VENV} (once; a few minutes) ...", flush=True)
+        cmd = [run_sh, "dqn.py", "--total-timesteps", "300", "--learning-starts", "100"]
+        try:
+            proc = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, check=False)
+        except subprocess.TimeoutExpired:
+            return False, f"CleanRL anchors skipped: building its venv took over {timeout:.0f}s"
+        if proc.returncode != 0:
+            tail = (proc.stdout + proc.stderr).strip().splitlines()[-5:]
+            return False, "CleanRL anchors skipped: its venv did not build: " + " | ".join(tail)
+    if mujoco and subprocess.run([python, "-c", "import imageio"], check=False).returncode:
+        pip = [python, "-m", "pip", "install", "-q", "imageio>=2.14.1"]
+        if subprocess.run(pip, capture_output=True, timeout=timeout, check=False).returncode:
+            return False, "CleanRL anchors skipped: imageio (for its MuJoCo envs) did not install"
+    code = "import gymnasium, mujoco, numpy, sys, torch; print(sys.version.split()[0], "
+    code += "torch.__version__, gymnasium.__version__, mujoco.__version__, numpy.__version__)"
+    try:
+        out = subprocess.run([python, "-c", code], capture_output=True, text=True, check=True)
+        py, torch_v, gym_v, mj_v, np_v = out.stdout.split()
+    except (OSError, subprocess.CalledProcessError, ValueError):
+        return True, f"CleanRL's venv: {CLEANRL_VENV}"
+    return True, (
+        f"CleanRL's venv: Python {py}, torch {torch_v}, gymnasium {gym_v}, mujoco {mj_v}, "
+        f"numpy {np_v}; its MuJoCo envs are the -v4 ids (Gymnasium 0.29 has no -v5)"
+    )
+
+
+# ---------------------------------------------------------------------------- statistics
+def median(values: Iterable[float | None]) -> float:
+    """The median of the finite values; NaN when there are none.
+
+    >>> median([3.0, None, 1.0, 2.0])
+    2.0
+    """
+    finite = [float(v) for v in values if v is not None and math.isfinite(float(v))]
+    return statistics.median(finite) if finite else math.nan
+
+
+def ratio(num: float, den: float) -> float:
+    """``num / den``; NaN when either is missing or the denominator is not positive.
+
+    >>> ratio(3.0, 2.0)
+    1.5
+    """
+    if not (math.isfinite(num) and math.isfinite(den)) or den <= 0:
+        return math.nan
+    return num / den
+
+
+def summarize(configs: Sequence[Config], runs: Sequence[Measurement]) -> dict[str, dict[str, Any]]:
+    """Per configuration: every repeat and the medians of SPS, wall seconds and eval return."""
+    table = {}
+    for c in configs:
+        mine = [m for m in runs if m.config == c.name]
+        ok = [m for m in mine if m.ok]
+        walls = [round(m.wall_s, 2) for m in ok]
+        wall = median(walls)
+        table[c.name] = {
+            "sps": [m.sps for m in ok],
+            "wall_s": walls,
+            "median_sps": median(m.sps for m in ok),
+            "median_wall_s": wall,
+            "wall_sps": ratio(c.steps, wall),
+            "median_eval_return": median(m.eval_return for m in ok),
+            "failures": [m.error for m in mine if not m.ok],
+        }
+    return table
+
+
+@dataclass(frozen=True)
+class RatioSpec:
+    """``num``'s median SPS over ``den``'s, with the goal it must reach (None: for information)."""
+
+    num: str
+    den: str
+    goal: float | None
+    label: str
+
+
+def ratio_specs() -> list[RatioSpec]:
+    """The ratios of the report and the issue's goals."""
+    specs = []
+    for setting, what in (
+        ("dqn-cleanrl", "CleanRL's settings"),
+        ("dqn-defaults", "script defaults"),
+    ):
+        specs += [
+            RatioSpec(
+                f"{setting}/cbd", f"{setting}/off", 0.95, f"cbd_dqn --cbd / --no-cbd, {what}"
+            ),
+            RatioSpec(
+                f"{setting}/off",
+                f"{setting}/cleanrl",
+                1.0,
+                f"cbd_dqn --no-cbd / CleanRL dqn.py, {what}",
+            ),
+            RatioSpec(
+                f"{setting}/off", f"{setting}/sb3", None, f"cbd_dqn --no-cbd / SB3 DQN, {what}"
+            ),
+        ]
+    for env_id in SAC_ENVS:
+        s = f"sac-{env_id}"
+        specs += [
+            RatioSpec(f"{s}/cbd", f"{s}/off", 0.95, f"CBDSAC / SAC (--no-cbd), {env_id}"),
+            RatioSpec(f"{s}/off", f"{s}/cleanrl", None, f"SAC (--no-cbd) / CleanRL SAC, {env_id}"),
+            RatioSpec(f"{s}/off", f"{s}/sb3", None, f"SAC (--no-cbd) / SB3 SAC, {env_id}"),
+        ]
+    specs += [
+        RatioSpec(
+            "ppo-Breakout/cbd", "ppo-Breakout/off", 0.95, "CBDPPO / PPO (--no-cbd), Breakout"
+        ),
+        RatioSpec(
+            "ppo-Breakout/off", "ppo-Breakout/sb3", None, "PPO (--no-cbd) / SB3 PPO, Breakout"
+        ),
+    ]
+    return specs
+
+
+def status(value: float, goal: float | None, at_least: bool = True) -> str:
+    """``met``, ``missed``, ``n/a`` (no goal) or ``not measured``.
+
+    >>> status(0.97, 0.95), status(0.9, 0.95), status(float("nan"), 0.95), status(1.2, None)
+    ('met', 'missed', 'not measured', 'n/a')
+    """
+    if not math.isfinite(value):
+        return "not measured"
+    if goal is None:
+        return "n/a"
+    return "met" if (value >= goal if at_least else value <= goal) else "missed"
+
+
+def compute_ratios(summary: dict[str, dict[str, Any]]) -> list[dict[str, Any]]:
+    """Every ratio whose two configurations were run, from the medians of this run."""
+    rows = []
+    for spec in ratio_specs():
+        if spec.num not in summary or spec.den not in summary:
+            continue
+        num, den = summary[spec.num], summary[spec.den]
+        value = ratio(num["median_sps"], den["median_sps"])
+        rows.append(
+            {
+                **asdict(spec),
+                "ratio": value,
+                "wall_ratio": ratio(den["median_wall_s"], num["median_wall_s"]),
+                "status": status(value, spec.goal),
+            }
+        )
+    return rows
+
+
+def main_job_goal(summary: dict[str, dict[str, Any]]) -> dict[str, Any] | None:
+    """The main job's goal: median wall time <= 75 s; its final eval return beside it."""
+    if MAIN_JOB not in summary:
+        return None
+    wall = summary[MAIN_JOB]["median_wall_s"]
+    return {
+        "config": MAIN_JOB,
+        "median_wall_s": wall,
+        "goal_s": MAIN_WALL_GOAL_S,
+        "median_eval_return": summary[MAIN_JOB]["median_eval_return"],
+        "status": status(wall, MAIN_WALL_GOAL_S, at_least=False),
+    }
+
+
+# ---------------------------------------------------------------------------- report
+def machine_info() -> dict[str, Any]:
+    """Cores, CPU model (``/proc/cpuinfo``), Python and library versions."""
+    import numpy
+    import torch
+
+    model = platform.processor() or "unknown"
+    try:
+        with open("/proc/cpuinfo", encoding="utf-8") as fh:
+            names = [line.split(":", 1)[1].strip() for line in fh if line.startswith("model name")]
+        model = names[0] if names else model
+    except OSError:
+        pass
+    usable = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    versions = {}
+    for package in ("gymnasium", "stable-baselines3"):
+        try:
+            versions[package] = importlib.metadata.version(package)
+        except importlib.metadata.PackageNotFoundError:
+            versions[package] = "not installed"
+    return {
+        "nproc": usable,
+        "cpu_count": os.cpu_count(),
+        "cpu_model": model,
+        "python": platform.python_version(),
+        "torch": torch.__version__,
+        "torch_threads": torch.get_num_threads(),
+        "numpy": numpy.__version__,
+        **versions,
+        "platform": platform.platform(),
+        "load_average": [round(x, 2) for x in os.getloadavg()],
+    }
+
+
+def _num(x: float | None, digits: int = 0) -> str:
+    return "n/a" if x is None or not math.isfinite(x) else f"{x:,.{digits}f}"
+
+
+def _all(values: Sequence[float | None], digits: int = 0) -> str:
+    return ", ".join(_num(v, digits) for v in values) or "none"
+
+
+SETTINGS_NOTES = [
+    "How the anchors match the scripts:",
+    "",
+    "- CartPole, CleanRL's settings: every program trains every 10 env steps with one batch of "
+    "128 on a 120-84 MLP, lr 2.5e-4, buffer 10k, learning_starts 10k, target copy every 500 env "
+    "steps (the script counts gradient steps: `--target-network-frequency 50`), ε 1 → 0.05 "
+    "over half the run. CleanRL's loss is MSE without gradient clipping; the script's and SB3's "
+    "are smooth L1 with clipping at 10.",
+    "- CartPole, script defaults: SB3 runs rl-baselines3-zoo's CartPole DQN (the script's "
+    "defaults: 128 gradient steps of 64 every 256 env steps, 256-256 MLP; SB3 copies the target "
+    "every 10 env steps, the script once per phase). CleanRL's `dqn.py` cannot take several "
+    "gradient steps per phase, so it runs its own defaults at the same budget: that ratio "
+    "compares different workloads.",
+    "- SAC: CleanRL's `sac_continuous_action.py` runs the MuJoCo -v4 ids in Gymnasium 0.29 "
+    "(Humanoid-v4 observes 376 numbers, -v5 348). SB3's SAC has one learning rate (3e-4) and "
+    "updates the actor every step, where CleanRL and the script use 3e-4 / 1e-3 and update the "
+    "actor twice every second step; the same 256-256 networks, batch 256, one update per step.",
+    "- PPO on Breakout: SB3's `make_atari_env` (AtariWrapper: no-ops, 4-frame skip, episodic "
+    "life, FIRE on reset, 84×84, reward clipping; the game made with `frameskip=1`) and a "
+    "4-frame stack; 4 epochs of 4 minibatches, lr 2.5e-4 annealed, clip 0.1. CleanRL's "
+    "`ppo_atari.py` is not among the anchors.",
+    "- Each program keeps its own default torch threads: the scripts' `--threads` is not "
+    "passed (`cbd_dqn.py` defaults to 1), SB3 and CleanRL use torch's default.",
+]
+
+
+def render_markdown(data: dict[str, Any]) -> str:
+    """The report: machine, command, per-configuration speeds, ratios and goals, commands."""
+    m = data["machine"]
+    lines = [
+        "# Speed: the scripts with CBD on and off, beside SB3 and CleanRL",
+        "",
+        f"- Date: {data['date']} ({_num(data.get('elapsed_s'))} s in all)",
+        f"- Command: `{data['command']}`",
+        f"- Machine: {m['nproc']} usable cores ({m['cpu_count']} online), {m['cpu_model']}; "
+        f"Python {m['python']}, torch {m['torch']} ({m['torch_threads']} threads by default), "
+        f"numpy {m['numpy']}, gymnasium {m['gymnasium']}, stable-baselines3 "
+        f"{m['stable-baselines3']}; load average before the runs {m['load_average']} (1, 5, 15 "
+        "min; other work on the machine slows every number)",
+        f"- Repeats: {data['repeats']}, interleaved (one round over every configuration per "
+        "repeat), one process at a time, default environment variables (no thread pinning).",
+        "- **SPS** is each program's own: the scripts' `charts/SPS` (training loop, evaluation "
+        "excluded), CleanRL's last `SPS: N`, SB3's steps over the seconds of `learn()`. "
+        "**Ratios use the median SPS**; *wall* is the whole process (start-up, imports and final "
+        "evaluation included), and the wall ratio is the inverse ratio of median wall seconds.",
+    ]
+    if data["quick"]:
+        lines.append("- **--quick**: tiny budgets for testing; these numbers mean nothing.")
+    lines += [f"- {note}" for note in data["notes"]]
+    lines += [
+        "",
+        "## Per configuration",
+        "",
+        "| configuration | program | steps | median SPS | SPS (all) | median wall s | wall (all) "
+        "| steps / wall s | final eval return | failures |",
+        "|---|---|---:|---:|---|---:|---|---:|---:|---|",
+    ]
+    for c in data["configs"]:
+        s = data["summary"][c["name"]]
+        lines.append(
+            f"| {c['name']} | {IMPL_LABEL[c['impl']]} | {c['steps']:,} | {_num(s['median_sps'])} "
+            f"| {_all(s['sps'])} | {_num(s['median_wall_s'], 1)} | {_all(s['wall_s'], 1)} "
+            f"| {_num(s['wall_sps'])} | {_num(s['median_eval_return'], 1)} "
+            f"| {'; '.join(s['failures']) or ''} |"
+        )
+    lines += [
+        "",
+        "## Ratios and goals",
+        "",
+        "| ratio | SPS ratio | wall ratio | goal | status |",
+        "|---|---:|---:|---:|---|",
+    ]
+    for r in data["ratios"]:
+        goal = "" if r["goal"] is None else f">= {r['goal']:.2f}"
+        lines.append(
+            f"| {r['label']} | {_num(r['ratio'], 3)} | {_num(r['wall_ratio'], 3)} | {goal} "
+            f"| {r['status']} |"
+        )
+    main_goal = data.get("main_job")
+    if main_goal is not None:
+        lines.append(
+            f"| main job `python cleanrl_cbd/cbd_dqn.py`: median wall s (final eval return "
+            f"{_num(main_goal['median_eval_return'], 1)}) | | {_num(main_goal['median_wall_s'], 1)}"
+            f" | <= {main_goal['goal_s']:.0f} s | {main_goal['status']} |"
+        )
+    lines += ["", *SETTINGS_NOTES, ""]
+    lines += [
+        "## Commands",
+        "",
+    ]
+    for c in data["configs"]:
+        lines.append(f"- {c['name']}: `{c['display']}`")
+    return "\n".join(lines) + "\n"
+
+
+def finite_or_none(x: Any) -> Any:
+    """``x`` with every NaN or infinity replaced by None, so the JSON is standard.
+
+    >>> finite_or_none({"a": [1.0, float("nan")]})
+    {'a': [1.0, None]}
+    """
+    if isinstance(x, float) and not math.isfinite(x):
+        return None
+    if isinstance(x, dict):
+        return {k: finite_or_none(v) for k, v in x.items()}
+    if isinstance(x, list | tuple):
+        return [finite_or_none(v) for v in x]
+    return x
+
+
+def write_outputs(data: dict[str, Any], out: str) -> str:
+    """``out`` (markdown) and the raw data beside it (``.json``); returns the JSON's path."""
+    os.makedirs(os.path.dirname(os.path.abspath(out)), exist_ok=True)
+    json_path = os.path.splitext(out)[0] + ".json"
+    with open(out, "w", encoding="utf-8") as fh:
+        fh.write(render_markdown(data))
+    with open(json_path, "w", encoding="utf-8") as fh:
+        json.dump(finite_or_none(data), fh, indent=2)
+        fh.write("\n")
+    return json_path
+
+
+# ---------------------------------------------------------------------------- main
+def run_benchmark(
+    configs: Sequence[Config],
+    repeats: int,
+    timeout: float,
+    cleanrl_run: str = CLEANRL_RUN,
+) -> list[Measurement]:
+    """``repeats`` rounds, each running every configuration once, in order, one at a time."""
+    runs = []
+    total = repeats * len(configs)
+    for r in range(repeats):
+        for c in configs:
+            m, tail = measure(c, r, timeout, cleanrl_run)
+            runs.append(m)
+            state = f"SPS {_num(m.sps)}, wall {m.wall_s:.1f}s" if m.ok else f"FAILED ({m.error})"
+            print(f"[{len(runs)}/{total}] {c.name}: {state}", flush=True)
+            if not m.ok:
+                print("  " + "\n  ".join(tail.strip().splitlines()[-8:]), flush=True)
+    return runs
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument(
+        "--only",
+        default="",
+        help="comma-separated groups (dqn, sac, ppo, main), settings (e.g. dqn-cleanrl, "
+        "sac-Humanoid-v5) or configurations (e.g. dqn-cleanrl/cbd); default: all",
+    )
+    parser.add_argument("--repeats", type=int, default=3, help="rounds over all configurations")
+    parser.add_argument("--quick", action="store_true", help="tiny budgets (for testing)")
+    parser.add_argument("--out", default="benchmarks/results/speed.md", help="markdown report")
+    parser.add_argument(
+        "--no-anchors", action="store_true", help="only the scripts (no SB3/CleanRL)"
+    )
+    parser.add_argument("--cleanrl-run", default=CLEANRL_RUN, help="CleanRL's run.sh")
+    parser.add_argument("--timeout", type=float, default=1_800, help="seconds per run")
+    parser.add_argument("--dry-run", action="store_true", help="print the commands and exit")
+    parser.add_argument("--sb3-child", metavar="SPEC", help=argparse.SUPPRESS)
+    args = parser.parse_args(argv)
+    if args.sb3_child:
+        sb3_child(json.loads(args.sb3_child))
+        return 0
+    if args.repeats < 1:
+        parser.error("--repeats must be >= 1")
+    only = [name.strip() for name in args.only.split(",") if name.strip()]
+    configs = select(all_configs(args.quick), only, anchors=not args.no_anchors)
+    if not configs:
+        parser.error(f"--only {args.only!r} selects no configuration")
+    if args.dry_run:
+        for c in configs:
+            print(f"{c.name}: {c.display()}")
+        return 0
+
+    notes = []
+    if any(c.impl == "cleanrl" for c in configs):
+        mujoco = any(c.impl == "cleanrl" and c.group == "sac" for c in configs)
+        ready, message = prepare_cleanrl(args.cleanrl_run, mujoco)
+        print(message, flush=True)
+        notes.append(message)
+        if not ready:
+            configs = [c for c in configs if c.impl != "cleanrl"]
+    if args.no_anchors:
+        notes.append("--no-anchors: SB3 and CleanRL were not run")
+
+    machine = machine_info()  # before the runs: its load average says how busy the machine was
+    started, start = datetime.datetime.now().astimezone(), time.perf_counter()
+    runs = run_benchmark(configs, args.repeats, args.timeout, args.cleanrl_run)
+    summary = summarize(configs, runs)
+    data = {
+        "date": started.isoformat(timespec="seconds"),
+        "elapsed_s": round(time.perf_counter() - start, 1),
+        "command": shlex.join(
+            ["python", "-m", "benchmarks.speed", *(sys.argv[1:] if argv is None else argv)]
+        ),
+        "machine": machine,
+        "quick": args.quick,
+        "repeats": args.repeats,
+        "notes": notes,
+        "configs": [
+            {
+                "name": c.name,
+                "impl": c.impl,
+                "kind": c.kind,
+                "steps": c.steps,
+                "display": c.display(),
+            }
+            for c in configs
+        ],
+        "runs": [asdict(m) for m in runs],
+        "summary": summary,
+        "ratios": compute_ratios(summary),
+        "main_job": main_job_goal(summary),
+    }
+    json_path = write_outputs(data, args.out)
+    print(f"wrote {args.out} and {json_path}")
+    return 0 if all(m.ok for m in runs) else 1
+
+
+if __name__ == "__main__":
+    # On SIGTERM too, the running child is killed and its temporary folder removed.
+    signal.signal(signal.SIGTERM, lambda *_: sys.exit(143))
+    sys.exit(main())

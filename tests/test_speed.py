@@ -1,0 +1,151 @@
+"""benchmarks/speed.py: configurations, parsing, statistics, the report, and a tiny real run."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import pytest
+
+from benchmarks import speed
+from benchmarks.speed import Config, Measurement
+
+
+def test_configs_cover_the_issue() -> None:
+    names = {c.name for c in speed.all_configs()}
+    for setting in ("dqn-cleanrl", "dqn-defaults", "sac-HalfCheetah-v5", "sac-Humanoid-v5"):
+        assert {f"{setting}/{impl}" for impl in ("cbd", "off", "sb3", "cleanrl")} <= names
+    assert {"ppo-Breakout/cbd", "ppo-Breakout/off", "ppo-Breakout/sb3"} <= names
+    by_name = {c.name: c for c in speed.all_configs()}
+    # The main job is the script with nothing changed.
+    assert by_name[speed.MAIN_JOB].argv == ("cleanrl_cbd/cbd_dqn.py",)
+    assert by_name["dqn-defaults/off"].argv == ("cleanrl_cbd/cbd_dqn.py", "--no-cbd")
+    # CleanRL's DQN settings: 500 env steps between target copies = 50 gradient steps.
+    argv = list(by_name["dqn-cleanrl/off"].argv)
+    value = lambda flag: argv[argv.index(flag) + 1]
+    assert value("--target-network-frequency") == "50" and value("--train-frequency") == "10"
+    assert argv[argv.index("--hidden-sizes") :][:3] == ["--hidden-sizes", "120", "84"]
+    assert by_name["sac-Humanoid-v5/cleanrl"].argv[2] == "Humanoid-v4"
+
+
+def test_select_and_commands(tmp_path) -> None:
+    configs = speed.all_configs(quick=True)
+    assert [c.name for c in speed.select(configs, ["main"])] == [speed.MAIN_JOB]
+    dqn = speed.select(configs, ["dqn-cleanrl"], anchors=False)
+    assert [c.impl for c in dqn] == ["cbd", "off"]
+    assert {c.group for c in speed.select(configs, ["sac", "ppo"])} == {"sac", "ppo"}
+    cmd = dqn[0].command(str(tmp_path))
+    assert cmd[-4:] == ["--output-dir", str(tmp_path), "--run-name", "run"]
+    sb3 = next(c for c in configs if c.impl == "sb3")
+    assert json.loads(sb3.command("x")[-1])["algo"] == "dqn"
+    clean = next(c for c in configs if c.impl == "cleanrl")
+    assert clean.command("x", "/a/run.sh")[:2] == ["/a/run.sh", "dqn.py"]
+
+
+def test_median_ratio_status() -> None:
+    assert speed.median([5.0, 1.0, None, float("nan"), 3.0]) == 3.0
+    assert math.isnan(speed.median([None]))
+    assert speed.ratio(1.0, 4.0) == 0.25
+    assert math.isnan(speed.ratio(1.0, 0.0)) and math.isnan(speed.ratio(math.nan, 1.0))
+    assert speed.status(0.95, 0.95) == "met"
+    assert speed.status(80.0, 75.0, at_least=False) == "missed"
+    assert speed.status(70.0, 75.0, at_least=False) == "met"
+
+
+def test_parsers(tmp_path) -> None:
+    assert speed.last_number("SPS: 4\nfoo\nSPS: 4861\n", r"SPS: (\d+)") == 4861.0
+    assert speed.last_number("nothing", r"SPS: (\d+)") is None
+    assert speed.child_result('x\nSPEED_RESULT {"sps": 12.5, "learn_s": 2}\n') == {
+        "sps": 12.5,
+        "learn_s": 2,
+    }
+    run = tmp_path / "run"
+    run.mkdir()
+    records = [{"step": 10, "charts/SPS": 100}, {"step": 20, "eval/episodic_return": 9.5}]
+    (run / "metrics.jsonl").write_text("\n".join(json.dumps(r) for r in records) + "\n")
+    (run / "DONE").write_text(json.dumps({"global_step": 20}) + "\n")
+    assert speed.script_result(str(run)) == (100.0, 9.5)  # from metrics.jsonl
+    (run / "DONE").write_text(json.dumps({"charts/SPS": 123, "eval/episodic_return": 1.0}))
+    assert speed.script_result(str(run)) == (123.0, 1.0)  # the DONE summary comes first
+
+
+def fake_runs() -> tuple[list[Config], list[Measurement]]:
+    configs = [
+        Config("dqn-defaults", "dqn", "cbd", ("s",), 1000),
+        Config("dqn-defaults", "dqn", "off", ("s", "--no-cbd"), 1000),
+    ]
+    runs = [
+        Measurement("dqn-defaults/cbd", 0, True, 10.0, 90.0, 500.0),
+        Measurement("dqn-defaults/off", 0, True, 9.0, 100.0),
+        Measurement("dqn-defaults/cbd", 1, True, 12.0, 80.0, 400.0),
+        Measurement("dqn-defaults/off", 1, True, 8.0, 110.0),
+        Measurement("dqn-defaults/cbd", 2, True, 11.0, 100.0, 450.0),
+        Measurement("dqn-defaults/off", 2, False, 1.0, None, error="exit 1"),
+    ]
+    return configs, runs
+
+
+def test_summary_ratios_goals_and_report(tmp_path) -> None:
+    configs, runs = fake_runs()
+    summary = speed.summarize(configs, runs)
+    cbd, off = summary["dqn-defaults/cbd"], summary["dqn-defaults/off"]
+    assert cbd["median_sps"] == 90.0 and cbd["median_wall_s"] == 11.0
+    assert cbd["wall_sps"] == pytest.approx(1000 / 11.0) and cbd["median_eval_return"] == 450.0
+    assert off["median_sps"] == 105.0 and off["sps"] == [100.0, 110.0]
+    assert off["failures"] == ["exit 1"]
+    rows = {r["label"]: r for r in speed.compute_ratios(summary)}
+    row = rows["cbd_dqn --cbd / --no-cbd, script defaults"]
+    assert row["ratio"] == pytest.approx(90 / 105) and row["status"] == "missed"
+    assert row["wall_ratio"] == pytest.approx(8.5 / 11.0)
+    assert len(rows) == 1  # ratios need both configurations
+    main = speed.main_job_goal(summary)
+    assert main is not None and main["status"] == "met" and main["median_eval_return"] == 450.0
+
+    data = {
+        "date": "today",
+        "command": "python -m benchmarks.speed",
+        "machine": speed.machine_info(),
+        "quick": False,
+        "repeats": 3,
+        "notes": ["a note"],
+        "configs": [
+            {"name": c.name, "impl": c.impl, "kind": c.kind, "steps": c.steps, "display": "x"}
+            for c in configs
+        ],
+        "runs": [],
+        "summary": summary,
+        "ratios": list(rows.values()),
+        "main_job": main,
+    }
+    out = tmp_path / "speed.md"
+    json_path = speed.write_outputs(data, str(out))
+    text = out.read_text()
+    assert "| dqn-defaults/cbd | script --cbd | 1,000 | 90 | 90, 80, 100 |" in text
+    assert "| 0.857 |" in text and "missed" in text and "<= 75 s | met |" in text
+    assert "a note" in text
+    raw = json.loads(open(json_path).read())  # standard JSON: NaN became null
+    assert raw["summary"]["dqn-defaults/off"]["median_eval_return"] is None
+
+
+def test_quick_run_writes_the_report(tmp_path) -> None:
+    """The real thing, tiny: cbd_dqn at CleanRL's settings, CBD on and off, no anchors."""
+    out = tmp_path / "speed.md"
+    argv = ["--quick", "--only", "dqn-cleanrl", "--no-anchors", "--repeats", "1"]
+    assert speed.main([*argv, "--out", str(out)]) == 0
+    raw = json.loads((tmp_path / "speed.json").read_text())
+    assert [c["name"] for c in raw["configs"]] == ["dqn-cleanrl/cbd", "dqn-cleanrl/off"]
+    assert all(run["ok"] and run["sps"] > 0 and run["wall_s"] > 0 for run in raw["runs"])
+    (row,) = raw["ratios"]
+    assert row["ratio"] > 0 and row["status"] in ("met", "missed")
+    assert "## Ratios and goals" in out.read_text()
+
+
+@pytest.mark.slow
+def test_quick_run_of_every_configuration(tmp_path) -> None:
+    """Every configuration at tiny budgets, SB3 and CleanRL included (CleanRL skips itself
+    when its venv cannot be built)."""
+    out = tmp_path / "speed.md"
+    assert speed.main(["--quick", "--repeats", "1", "--out", str(out)]) == 0
+    raw = json.loads((tmp_path / "speed.json").read_text())
+    assert all(run["ok"] for run in raw["runs"])
+    assert raw["main_job"]["median_wall_s"] > 0
