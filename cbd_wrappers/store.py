@@ -34,6 +34,8 @@ FORMAT_VERSION = 2
 _READABLE_VERSIONS = (1, 2)
 # Keeps atanh finite at the edges of a bounded action space: |u| <= atanh(1 - 1e-6) ≈ 7.25.
 _SQUASH_EPS = 1e-6
+# The ablations of the fair trial (benchmarks/PROTOCOL.md); "none" is CBD itself.
+ABLATIONS = ("none", "uniform_prior", "shuffled_categories")
 
 
 class BeliefStore:
@@ -60,6 +62,30 @@ class BeliefStore:
 
     ``prior_count`` (Box actions) is the weight, in pseudo-actions, of ``prior_var`` in each
     category's within-category action variance (see :class:`GaussianBelief`).
+
+    ``ablation`` (default ``"none"``) switches on one of the ablations that ask whether the
+    categories matter (hyphens may replace the underscores); everything else is unchanged:
+
+    * ``"uniform_prior"``: the beliefs are learnt as usual, but every prior handed out
+      (:meth:`prior`, :meth:`prior_torch`, :meth:`prior_of`, :meth:`sample`, :meth:`summary`) is
+      uniform over the actions (Discrete) or the base prior ``N(0, max(prior_var, var_floor))``
+      in pre-squash space (Box), whatever was observed;
+    * ``"shuffled_categories"``: once the categories are fitted, every observation gets a
+      uniformly random category from the store's own generator (seeded by ``seed``, saved with
+      the store), so P_k carries no state information; the category reported is still the one
+      credited, so beliefs are learnt per random category. The k-means itself keeps learning
+      from the true nearest centroids. ``n_categories=1`` is the third ablation (one category)
+      and needs no option.
+
+    Example (ablations):
+        >>> import gymnasium as gym
+        >>> env = gym.make("CartPole-v1")
+        >>> flat = BeliefStore(env.observation_space, env.action_space, n_categories=4,
+        ...                    warmup=64, ablation="uniform-prior")
+        >>> obs = np.random.default_rng(0).normal(size=(64, 4)).astype(np.float32)
+        >>> flat.observe(obs, np.zeros(64, dtype=np.int64))
+        >>> flat.prior(np.array([0, 3])).tolist()
+        [[0.5, 0.5], [0.5, 0.5]]
 
     Example:
         >>> import gymnasium as gym
@@ -90,7 +116,16 @@ class BeliefStore:
         var_floor: float = 1e-2,
         prior_count: float = 1.0,
         threads: int | None = DEFAULT_THREADS,
+        ablation: str = "none",
     ) -> None:
+        ablation = str(ablation).replace("-", "_")
+        if ablation not in ABLATIONS:
+            raise ValueError(f"ablation must be one of {ABLATIONS}, got {ablation!r}")
+        self.ablation = ablation
+        self._uniform = ablation == "uniform_prior"
+        self._shuffled = ablation == "shuffled_categories"
+        # The shuffled categories' own generator (independent of k-means' seed use).
+        self._shuffle_rng = np.random.default_rng([int(seed), 0x5EED])
         self.observation_space = observation_space
         self.action_space = action_space
         self.n_categories = int(n_categories)
@@ -107,6 +142,8 @@ class BeliefStore:
             "var_floor": float(var_floor),
             "prior_count": float(prior_count),
         }
+        if ablation != "none":  # default stores write the files they always wrote
+            self._config["ablation"] = ablation
         self._threads = ThreadLimit(threads)
         self.belief: FrequencyBelief | GaussianBelief
         if isinstance(action_space, spaces.Discrete):
@@ -239,6 +276,8 @@ class BeliefStore:
         ccf = self.ccf
         # A normaliser's input is the flat batch itself (its pre() is a reshape).
         z = x if self._flat_input and x.ndim == 2 else ccf.featurizer.pre(x)
+        if self._shuffled:
+            return z, self._shuffle(ccf.assign_pre(z))
         return z, ccf.assign_pre(z)
 
     def categorize(self, obs: Any) -> np.ndarray:
@@ -256,7 +295,7 @@ class BeliefStore:
         n = self._check_layout(obs)
         internal = self._internal(self.check_actions(actions, n))
         z, k = self.ccf.encode(obs)  # the last check (finite values) before any state changes
-        self._credit(z, internal, k)
+        self._credit(z, internal, self._shuffle(k) if self._shuffled else k)
 
     def credit(self, z: np.ndarray, actions: np.ndarray, categories: np.ndarray) -> None:
         """Credit pairs whose observations :meth:`encode` gave ``(z, categories)`` and whose
@@ -268,15 +307,55 @@ class BeliefStore:
         self._credit(z, self._internal_unchecked(actions), categories)
 
     def _credit(self, z: np.ndarray, internal: np.ndarray, k: np.ndarray) -> None:
-        credited, actions = self.ccf.credit(z, k, internal)
+        if self._shuffled:
+            # k-means learns from the true nearest centroids (it categorises the -1 rows
+            # itself); the belief from the random categories that were reported.
+            credited, actions = self.ccf.credit(z, np.full(len(k), -1, np.int64), internal)
+            if len(credited):
+                credited = self._shuffled_credit(k, len(credited))
+        else:
+            credited, actions = self.ccf.credit(z, k, internal)
         if len(credited):
             with self._threads.scope(len(credited) * self.n_categories * internal[0].size):
                 self.belief.update(credited, actions)
             self._torch_cache.clear()
 
+    def _shuffle(self, k: np.ndarray) -> np.ndarray:
+        """Shuffled-categories ablation: a uniformly random category for every row that has one
+        (``-1``, not categorised before the first fit, stays ``-1``)."""
+        if not len(k) or k.max() < 0:
+            return k
+        random = self._shuffle_rng.integers(0, self.n_categories, size=len(k), dtype=np.int64)
+        return np.where(k >= 0, random, k)
+
+    def _shuffled_credit(self, reported: np.ndarray, n: int) -> np.ndarray:
+        """The categories the belief learns from under the shuffled ablation: the reported one
+        where a row has one, a fresh random one elsewhere (rows held before the first fit)."""
+        random = self._shuffle_rng.integers(0, self.n_categories, size=n, dtype=np.int64)
+        if n == len(reported):
+            return np.where(reported >= 0, reported, random)
+        return random
+
+    def _table(self) -> Any:
+        """The (K, ·) prior table handed out: the belief's, or the uniform-prior ablation's."""
+        if not self._uniform:
+            return self.belief.table()
+        if self.discrete:
+            k, a = self.n_categories, self.n_actions
+            return np.full((k, a), 1.0 / a, dtype=np.float32)
+        assert isinstance(self.belief, GaussianBelief)
+        k, d = self.n_categories, self.n_actions
+        var = max(self.belief.prior_var, self.belief.var_floor)
+        mean = np.full((k, d), self.belief.prior_mean, dtype=np.float32)
+        return mean, np.full((k, d), var, dtype=np.float32)
+
     def prior(self, categories: Any) -> Any:
         """Belief for each category: (B, A) probabilities, or ``(mean, var)`` each (B, D)."""
-        return self.belief.prior(self._check_categories(categories))
+        k = self._check_categories(categories)
+        if self._uniform:
+            table = self._table()
+            return (table[0][k], table[1][k]) if isinstance(table, tuple) else table[k]
+        return self.belief.prior(k)
 
     def prior_of(self, category: int) -> Any:
         """The prior of one category (a copy): (A,) probabilities or ``(mean, var)``, each (D,)."""
@@ -285,6 +364,11 @@ class BeliefStore:
         return self._prior_row(int(category))
 
     def _prior_row(self, category: int) -> Any:
+        if self._uniform:
+            table = self._table()
+            if isinstance(table, tuple):
+                return table[0][category].copy(), table[1][category].copy()
+            return table[category].copy()
         if self.discrete:
             return self.belief.table()[category].copy()
         # One copy of the stacked (mean, var) row, split into two views of that copy.
@@ -301,7 +385,7 @@ class BeliefStore:
         key = str(device)
         table = self._torch_cache.get(key)
         if table is None:
-            host = self.belief.table()
+            host = self._table()
             if isinstance(host, tuple):
                 table = tuple(torch.as_tensor(t, device=device) for t in host)
             else:
@@ -480,7 +564,7 @@ class BeliefStore:
         if not self.fitted:
             counts[0] += self.ccf.n_pending  # before the first fit everything is category 0
         stats = self.ccf.statistics()
-        table = self.belief.table()
+        table = self._table()
         rows = []
         for k in range(self.n_categories):
             row: dict[str, Any] = {
@@ -521,6 +605,7 @@ class BeliefStore:
             "config": self._config,
             "featurizer": self._featurizer_kind,
             "frozen": self.frozen,
+            **self._ablation_meta(),
             "observation_space": _space_meta(self.observation_space),
             "action_space": _space_meta(self.action_space),
         }
@@ -580,6 +665,7 @@ class BeliefStore:
             prior_var=config["prior_var"],
             var_floor=config["var_floor"],
             prior_count=config.get("prior_count", 1.0),
+            ablation=config.get("ablation", "none"),
         )
         try:
             ccf_state = _unprefix(arrays, "ccf.")
@@ -592,7 +678,19 @@ class BeliefStore:
         except (KeyError, ValueError, TypeError, IndexError) as exc:
             raise ValueError(f"corrupt belief file {_name(path)}: {exc}") from exc
         store.frozen = bool(meta["frozen"])
+        if "shuffle_rng" in meta:
+            try:
+                store._shuffle_rng.bit_generator.state = meta["shuffle_rng"]
+            except (TypeError, ValueError, KeyError) as exc:
+                raise ValueError(f"corrupt belief file {_name(path)}: {exc}") from exc
         return store
+
+    def _ablation_meta(self) -> dict[str, Any]:
+        """The shuffled ablation's generator state (JSON), so a reloaded store goes on with the
+        same draws; nothing for the other settings (files stay as they were)."""
+        if not self._shuffled:
+            return {}
+        return {"shuffle_rng": self._shuffle_rng.bit_generator.state}
 
 
 def _name(path: Any) -> str:
