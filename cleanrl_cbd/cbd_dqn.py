@@ -408,29 +408,34 @@ def main(args: Args) -> dict[str, Any]:
                 optimizer.param_groups[0]["lr"] = frac * args.learning_rate
             # The store does not change during a phase, so the phase's batches are drawn and
             # categorised at once: the same as a lookup per batch, in one vectorised call.
-            n_batch = args.batch_size
+            n_batch, gamma, top_k = args.batch_size, args.gamma, args.top_k
             idx = rb.sample_idx(args.gradient_steps * n_batch, rng)
-            phase = [torch.as_tensor(a[idx], device=device) for a in (rb.obs, rb.next_obs)]
-            phase_obs, phase_next = phase
+            phase_obs, phase_next = (
+                torch.as_tensor(a[idx], device=device) for a in (rb.obs, rb.next_obs)
+            )
             phase_actions = torch.as_tensor(rb.actions[idx], device=device)[:, None]
             phase_rewards = torch.as_tensor(rb.rewards[idx], device=device)
             phase_not_done = 1.0 - torch.as_tensor(rb.terminated[idx], device=device)
             phase_prior = None
             if store is not None:
-                categories = store.categorize(
-                    rb.next_obs[idx] if args.prior_state == "next" else rb.obs[idx]
-                )
+                lookup = rb.next_obs[idx] if args.prior_state == "next" else rb.obs[idx]
+                categories = store.categorize(lookup)
                 phase_prior = store.prior_torch(categories, device)
+            tnf, chunk_end = args.target_network_frequency, 0
             for g in range(args.gradient_steps):
+                if g == chunk_end:  # one target pass for every batch until the target net changes
+                    chunk_start = g
+                    chunk_end = g + (1 if args.double else tnf - n_gradient_steps % tnf)
+                    rows = slice(g * n_batch, min(chunk_end, args.gradient_steps) * n_batch)
+                    with torch.no_grad():
+                        target_q = target_network(phase_next[rows])
+                        select_q = q_network(phase_next[rows]) if args.double else target_q
+                        prior = None if phase_prior is None else phase_prior[rows]
+                        b = discrete_preference(select_q, prior, beta, args.smoothing, temp, top_k)
+                        next_value = expected_value(target_q, b)  # Σ_a b(a|s') Q⁻(s', a)
+                        td_targets = phase_rewards[rows] + gamma * phase_not_done[rows] * next_value
                 batch = slice(g * n_batch, (g + 1) * n_batch)
-                with torch.no_grad():
-                    target_q = target_network(phase_next[batch])
-                    select_q = q_network(phase_next[batch]) if args.double else target_q
-                    prior = None if phase_prior is None else phase_prior[batch]
-                    b = discrete_preference(select_q, prior, beta, args.smoothing, temp, args.top_k)
-                    next_value = expected_value(target_q, b)  # Σ_a b(a|s') Q⁻(s', a)
-                    not_done = phase_not_done[batch]
-                    td_target = phase_rewards[batch] + args.gamma * not_done * next_value
+                td_target = td_targets[batch.start - chunk_start * n_batch :][:n_batch]
                 old_val = q_network(phase_obs[batch]).gather(1, phase_actions[batch]).squeeze(1)
                 loss = F.smooth_l1_loss(old_val, td_target)
 
@@ -477,15 +482,10 @@ def main(args: Args) -> dict[str, Any]:
     if args.save_model:
         meta = {"env_id": args.env_id, "hidden_sizes": list(args.hidden_sizes)}
         meta |= {"dueling": args.dueling, "env_kwargs": env_kwargs, "frame_stack": args.frame_stack}
-        networks = {
-            "q_network": q_network.state_dict(),
-            "target_network": target_network.state_dict(),
-        }
-        torch.save({**networks, "meta": meta}, os.path.join(run_dir, "model.pt"))
         if store is not None:
             envs.flush()  # the wrapper credits pairs in batches; save every executed pair
-            store.save(os.path.join(run_dir, "beliefs.npz"))
-        print(f"model saved to {os.path.join(run_dir, 'model.pt')}")
+        q, target = q_network.state_dict(), target_network.state_dict()
+        common.save_model(run_dir, {"q_network": q, "target_network": target, "meta": meta}, store)
     envs.close()
     eval_envs.close()
     logger.close()

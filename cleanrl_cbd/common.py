@@ -437,6 +437,17 @@ def load_model_file(path: str, required: Iterable[str], script: str) -> dict[str
 # ---------------------------------------------------------------- env construction and replay
 
 
+def save_model(run_dir: str, model: Mapping[str, Any], store: Any = None) -> str:
+    """Write ``model.pt`` (state_dicts and plain data: no pickle needed to load it) and, with a
+    belief store, ``beliefs.npz``. Returns the path of ``model.pt``."""
+    path = os.path.join(run_dir, "model.pt")
+    torch.save(dict(model), path)
+    if store is not None:
+        store.save(os.path.join(run_dir, "beliefs.npz"))
+    print(f"model saved to {path}")
+    return path
+
+
 def env_thunk(
     env_id: str,
     seed: int,
