@@ -1,7 +1,9 @@
 """Run a benchmark suite: variants × envs × seeds, each a subprocess of its script.
 
 Runs land in ``<runs-dir>/<suite>/<env>/<variant>/seed<k>/`` (metrics.jsonl, config.json,
-TensorBoard events, stdout.log, command.json). A run with a ``DONE`` marker is skipped, so an
+TensorBoard events, stdout.log, command.json). The fair trial's suites (``Suite.tuned``) add each
+variant's tuned flags from ``benchmarks/tuned/`` and refuse, with the command to tune it, a
+variant whose tuned configuration is missing. A run with a ``DONE`` marker is skipped, so an
 interrupted suite resumes where it stopped; a half-finished run is started again from scratch.
 
 Example:
@@ -24,7 +26,7 @@ from concurrent.futures import ThreadPoolExecutor, as_completed
 from dataclasses import dataclass
 from typing import Any
 
-from benchmarks.suites import SUITES, Run, get_suite
+from benchmarks.suites import SUITES, TUNED_DIR, Run, TunedConfigError, get_suite, resolve_tuned
 
 REPO_ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
@@ -51,8 +53,14 @@ def plan(
     envs: tuple[str, ...] = (),
     variants: tuple[str, ...] = (),
     seeds: tuple[int, ...] = (),
+    tuned_dir: str = TUNED_DIR,
+    allow_off_protocol: bool = False,
 ) -> list[Job]:
-    """The suite's jobs, optionally filtered by env id, variant name or seed."""
+    """The suite's jobs, optionally filtered by env id, variant name or seed.
+
+    For a suite with ``tuned=True`` every selected run gets its tuned flags; a missing tuned
+    configuration raises :class:`~benchmarks.suites.TunedConfigError`.
+    """
     suite = get_suite(suite_name)
     jobs = []
     for run in suite.runs():
@@ -62,6 +70,8 @@ def plan(
             continue
         if seeds and run.seed not in seeds:
             continue
+        if suite.tuned:
+            run = resolve_tuned(run, tuned_dir, allow_off_protocol)
         # Absolute, because the scripts run with the repository root as working directory.
         run_dir = os.path.abspath(os.path.join(runs_dir, run.rel_dir))
         command = (*run.command(python, os.path.dirname(run_dir)), *extra)
@@ -145,18 +155,32 @@ def main(argv: list[str] | None = None) -> int:
         help="extra flag appended to every command, e.g. --extra=--eval-every=20000",
     )
     parser.add_argument("--dry-run", action="store_true", help="print the commands and exit")
+    parser.add_argument(
+        "--tuned-dir", default=TUNED_DIR, help="tuned configurations (fair-trial suites)"
+    )
+    parser.add_argument(
+        "--allow-off-protocol",
+        action="store_true",
+        help="accept tuned configurations from studies that did not follow PROTOCOL.md (smoke "
+        "tests only; never for reported runs)",
+    )
     args = parser.parse_args(argv)
     if args.jobs < 1:
         parser.error("--jobs must be >= 1")
 
-    jobs = plan(
-        args.suite,
-        args.runs_dir,
-        extra=tuple(args.extra),
-        envs=tuple(args.env),
-        variants=tuple(args.variant),
-        seeds=tuple(args.seed),
-    )
+    try:
+        jobs = plan(
+            args.suite,
+            args.runs_dir,
+            extra=tuple(args.extra),
+            envs=tuple(args.env),
+            variants=tuple(args.variant),
+            seeds=tuple(args.seed),
+            tuned_dir=args.tuned_dir,
+            allow_off_protocol=args.allow_off_protocol,
+        )
+    except TunedConfigError as exc:
+        parser.exit(2, f"error: {exc}\n")
     if not jobs:
         parser.error("the filters select no runs")
     todo = [job for job in jobs if not is_done(job.run_dir)]

@@ -10,11 +10,25 @@ Example:
     ['CBDQ', 'DQN', 'Double DQN', 'Dueling DQN']
     >>> len(suite.runs())
     60
+
+The fair trial's suites (``fair-classic``, ``fair-mujoco``; ``benchmarks/PROTOCOL.md``) run
+each variant with its tuned configuration, read from ``benchmarks/tuned/<env>/<variant>.json``
+(written by ``python -m benchmarks.tune --export``); :func:`resolve_tuned` refuses a run whose
+configuration is missing:
+
+    >>> fair = SUITES["fair-classic"]
+    >>> [v.name for v in fair.variants][:4], fair.seeds[0], len(fair.seeds)
+    (['CBDQ', 'DQN', 'Double DQN', 'Expected SARSA'], 1000, 10)
+    >>> fair.variant("CBDQ one category").tuned_from
+    'CBDQ'
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+import json
+import os
+from dataclasses import dataclass, field, replace
+from typing import Any
 
 from cbd_wrappers.envs import METADRIVE_MAPS, metadrive_env_id
 
@@ -27,11 +41,18 @@ PPO_SCRIPT = "cleanrl_cbd/cbd_ppo_atari.py"
 
 @dataclass(frozen=True)
 class Variant:
-    """One algorithm: a script and the flags that select it."""
+    """One algorithm: a script and the flags that select it.
+
+    ``tuned_from`` names the variant whose tuned configuration this one runs (itself for a tuned
+    variant, CBDQ for CBDQ's ablations; "" for none); ``overrides`` are (flag, value) pairs set
+    on top of that configuration (an ablation's one change, e.g. ``("n-categories", 1)``).
+    """
 
     name: str
     script: str
     args: tuple[str, ...] = ()
+    tuned_from: str = ""
+    overrides: tuple[tuple[str, Any], ...] = ()
 
     @property
     def slug(self) -> str:
@@ -61,6 +82,7 @@ class Run:
     env: EnvSpec
     seed: int
     common_args: tuple[str, ...] = ()
+    tuned_args: tuple[str, ...] = ()
 
     @property
     def rel_dir(self) -> str:
@@ -84,6 +106,7 @@ class Run:
             f"seed{self.seed}",
             *self.common_args,
             *self.env.args,
+            *self.tuned_args,
             *self.variant.args,
         ]
 
@@ -107,6 +130,7 @@ class Suite:
     results_dir: str = field(default="")
     stability_stats: bool = False
     stability_claim: str = ""
+    tuned: bool = False
 
     def __post_init__(self) -> None:
         names = [v.name for v in self.variants]
@@ -339,6 +363,149 @@ SUITES["metadrive"] = Suite(
     'baselines, showing stable learning and higher cumulative rewards" (§6.1), so the claim '
     "predicts a higher late mean and a lower late spread than DQN's on every map.",
 )
+
+
+# ---------------------------------------------------------------------------- the fair trial
+# benchmarks/PROTOCOL.md fixes these: variants, report seeds, budgets, evaluations (>= 5 points).
+TUNED_DIR = "benchmarks/tuned"
+FAIR_CLASSIC_ENVS = (
+    EnvSpec("CartPole-v1", 100_000, ("--eval-every", "10000")),
+    EnvSpec("Acrobot-v1", 100_000, ("--eval-every", "10000")),
+    EnvSpec("LunarLander-v3", 200_000, ("--eval-every", "20000")),
+)
+FAIR_DQN_VARIANTS = (
+    Variant("CBDQ", DQN_SCRIPT, ("--cbd",), tuned_from="CBDQ"),
+    Variant("DQN", DQN_SCRIPT, ("--no-cbd",), tuned_from="DQN"),
+    Variant("Double DQN", DQN_SCRIPT, ("--no-cbd", "--double"), tuned_from="Double DQN"),
+    Variant(
+        "Expected SARSA",
+        DQN_SCRIPT,
+        ("--no-cbd", "--smoothing", "softmax"),
+        tuned_from="Expected SARSA",
+    ),
+    Variant("CBDQ one category", DQN_SCRIPT, ("--cbd",), "CBDQ", (("n-categories", 1),)),
+    Variant("CBDQ uniform prior", DQN_SCRIPT, ("--cbd", "--cbd-ablation", "uniform-prior"), "CBDQ"),
+    Variant(
+        "CBDQ shuffled categories",
+        DQN_SCRIPT,
+        ("--cbd", "--cbd-ablation", "shuffled-categories"),
+        "CBDQ",
+    ),
+)
+FAIR_MUJOCO_ENVS = tuple(
+    EnvSpec(env_id, 100_000, ("--eval-every", "20000"))
+    for env_id in ("Hopper-v5", "HalfCheetah-v5", "Walker2d-v5", "Humanoid-v5")
+)
+FAIR_SAC_VARIANTS = (
+    Variant("CBDSAC", SAC_SCRIPT, ("--cbd",), tuned_from="CBDSAC"),
+    Variant("SAC", SAC_SCRIPT, ("--no-cbd",), tuned_from="SAC"),
+    Variant("CBDSAC one category", SAC_SCRIPT, ("--cbd",), "CBDSAC", (("n-categories", 1),)),
+)
+SUITES["fair-classic"] = Suite(
+    name="fair-classic",
+    envs=FAIR_CLASSIC_ENVS,
+    variants=FAIR_DQN_VARIANTS,
+    seeds=tuple(range(1000, 1010)),
+    cbd="CBDQ",
+    common_args=("--eval-episodes", "10", "--save-model"),
+    description="The fair trial on classic control (benchmarks/PROTOCOL.md): CBDQ against DQN, "
+    "Double DQN and Expected SARSA, each tuned by its own Optuna study with the same number of "
+    "trials on tuning seeds 100-102, and three ablations of CBDQ (one category, a uniform "
+    "P_k, shuffled categories) on CBDQ's tuned configuration; report seeds 1000-1009.",
+    results_dir="benchmarks/results/fair-classic",
+    tuned=True,
+)
+SUITES["fair-mujoco"] = Suite(
+    name="fair-mujoco",
+    envs=FAIR_MUJOCO_ENVS,
+    variants=FAIR_SAC_VARIANTS,
+    seeds=tuple(range(1000, 1005)),
+    cbd="CBDSAC",
+    common_args=("--eval-episodes", "5", "--save-model"),
+    description="The fair trial on MuJoCo (benchmarks/PROTOCOL.md): CBDSAC against SAC, each "
+    "tuned by its own Optuna study with the same number of trials on tuning seeds 100-101, and "
+    "CBDSAC with one category on CBDSAC's tuned configuration; report seeds 1000-1004.",
+    results_dir="benchmarks/results/fair-mujoco",
+    tuned=True,
+)
+
+
+class TunedConfigError(RuntimeError):
+    """A fair-trial run whose tuned configuration is missing or did not follow the protocol."""
+
+
+def slug(name: str) -> str:
+    """File-system name of a variant or env: ``"Double DQN"`` -> ``"double-dqn"``."""
+    return name.lower().replace(" ", "-").replace("/", "-")
+
+
+def tuned_path(env_id: str, variant: str, root: str = TUNED_DIR) -> str:
+    """Where ``benchmarks.tune --export`` writes a study's best configuration.
+
+    Example:
+        >>> tuned_path("CartPole-v1", "Double DQN")
+        'benchmarks/tuned/CartPole-v1/double-dqn.json'
+    """
+    return os.path.join(root, env_id.replace("/", "-"), f"{slug(variant)}.json")
+
+
+def config_flags(config: dict[str, Any]) -> tuple[str, ...]:
+    """Script flags of a ``{flag name: value}`` configuration (tyro's spelling).
+
+    Example:
+        >>> config_flags({"learning-rate": 0.001, "hidden-sizes": [64, 64], "anneal-lr": False})
+        ('--learning-rate', '0.001', '--hidden-sizes', '64', '64', '--no-anneal-lr')
+    """
+    flags: list[str] = []
+    for name, value in config.items():
+        if isinstance(value, bool):
+            flags.append(f"--{name}" if value else f"--no-{name}")
+        elif isinstance(value, list | tuple):
+            flags += [f"--{name}", *map(str, value)]
+        else:
+            flags += [f"--{name}", str(value)]
+    return tuple(flags)
+
+
+def load_tuned(
+    env_id: str, variant: str, root: str = TUNED_DIR, allow_off_protocol: bool = False
+) -> dict[str, Any]:
+    """The exported tuning result of ``variant`` on ``env_id``; :class:`TunedConfigError` when
+    the file is missing, or when its study did not follow the protocol (unless allowed)."""
+    path = tuned_path(env_id, variant, root)
+    command = (
+        f"python -m benchmarks.tune --env {env_id} --variant {variant!r}, then "
+        "python -m benchmarks.tune --export"
+    )
+    if not os.path.exists(path):
+        raise TunedConfigError(
+            f"no tuned configuration of {variant} on {env_id} ({path}): the fair trial runs a "
+            f"variant only with its tuned configuration (benchmarks/PROTOCOL.md). Tune it first: "
+            f"{command}"
+        )
+    with open(path, encoding="utf-8") as fh:
+        data = json.load(fh)
+    if not isinstance(data.get("flags"), dict):
+        raise TunedConfigError(f"{path} has no 'flags' object; export it again: {command}")
+    if not data.get("meets_protocol", False) and not allow_off_protocol:
+        issues = "; ".join(data.get("protocol_issues", [])) or "not marked as meeting it"
+        raise TunedConfigError(
+            f"{path} comes from a study that did not follow benchmarks/PROTOCOL.md ({issues}); "
+            f"finish the study ({command}) or pass --allow-off-protocol for a smoke test"
+        )
+    return data
+
+
+def resolve_tuned(run: Run, root: str = TUNED_DIR, allow_off_protocol: bool = False) -> Run:
+    """The run with its tuned flags: the configuration of ``run.variant.tuned_from`` on the
+    run's env, with the variant's ``overrides`` on top. A variant tuned from nothing is returned
+    unchanged."""
+    variant = run.variant
+    if not variant.tuned_from:
+        return run
+    data = load_tuned(run.env.env_id, variant.tuned_from, root, allow_off_protocol)
+    config = {**data["flags"], **dict(variant.overrides)}
+    return replace(run, tuned_args=config_flags(config))
 
 
 def get_suite(name: str) -> Suite:
