@@ -8,10 +8,12 @@ It reads ``<runs-dir>/<suite>/<env>/<variant>/seed<k>/metrics.jsonl`` for whatev
 scripts produced them, and writes into ``--out``: ``REPORT.md``, ``runs.csv`` (one row per run),
 ``curves_<env>.png`` and ``beliefs_<env>.png``.
 
-Statistics: ``rliable.metrics`` for the IQM and the probability of improvement; the 95% CIs are
-percentile intervals of a stratified bootstrap (runs resampled with replacement within each
-environment), computed here with numpy because ``rliable.library`` does not import with the
-installed ``arch``/``pandas``.
+Statistics (rliable's definitions, benchmarks/PROTOCOL.md): ``rliable.metrics`` for the IQM and
+the probability of improvement; the 95% CIs are percentile intervals of rliable's stratified
+bootstrap (``rliable.library.get_interval_estimates``: runs resampled with replacement within each
+environment; independently per algorithm for a pair), 10,000 resamples by default, with a stated
+seed. With fewer than ``MIN_RUNS_FOR_CI`` runs a cell shows the range of the runs instead of a CI,
+and the verdict says "better" or "worse" only where the P(improvement) CI excludes 0.5.
 
 Example:
     python -m benchmarks.report --suite classic --out benchmarks/results/classic
@@ -46,6 +48,10 @@ STAGE_FRACTION = 1.0 / 3.0
 # Known timing sections in loop order; others go after them, and "eval" always last.
 PERF_SECTIONS = ("categorize", "act", "env", "observe", "bootstrap", "update")
 EVAL_SECTION = "eval"
+# Fewer runs than this: no interval is printed as if it were a 95% CI (PROTOCOL.md).
+MIN_RUNS_FOR_CI = 5
+DEFAULT_REPS = 10_000
+DEFAULT_BOOTSTRAP_SEED = 0
 
 
 @dataclass
@@ -199,26 +205,39 @@ def probability_of_improvement(x: np.ndarray, y: np.ndarray) -> float:
 def stratified_bootstrap_ci(
     statistic: Callable[..., float],
     *score_arrays: np.ndarray,
-    reps: int = 2000,
+    reps: int = DEFAULT_REPS,
     confidence: float = 0.95,
-    seed: int = 0,
+    seed: int = DEFAULT_BOOTSTRAP_SEED,
 ) -> tuple[float, float]:
-    """Percentile CI of ``statistic(*arrays)``, resampling runs within each task (column).
+    """Percentile CI of ``statistic(*arrays)`` from rliable's stratified bootstrap.
 
-    Each array is (runs, tasks); arrays are resampled independently, like rliable's
-    ``StratifiedBootstrap`` (and ``StratifiedIndependentBootstrap`` for pairs).
+    Each array is (runs, tasks), runs resampled within each task: one array goes through
+    ``StratifiedBootstrap``, several (a pair) through ``StratifiedIndependentBootstrap``, both
+    by ``rliable.library.get_interval_estimates``. rliable draws its resamples from numpy's
+    global generator (its ``random_state`` argument does not reach them), so the global
+    generator is seeded with ``seed`` for the call and restored afterwards.
+
+    Example:
+        >>> x = np.array([[1.0], [2.0], [3.0], [4.0], [5.0]])
+        >>> low, high = stratified_bootstrap_ci(iqm, x, reps=1000)
+        >>> bool(1.0 <= low <= 3.0 <= high <= 5.0)
+        True
     """
-    rng = np.random.default_rng(seed)
-    values = np.empty(reps)
-    for i in range(reps):
-        resampled = []
-        for scores in score_arrays:
-            n_runs, n_tasks = scores.shape
-            idx = rng.integers(0, n_runs, size=(n_runs, n_tasks))
-            resampled.append(np.take_along_axis(scores, idx, axis=0))
-        values[i] = statistic(*resampled)
-    alpha = (1.0 - confidence) / 2.0
-    low, high = np.quantile(values, [alpha, 1.0 - alpha])
+    from rliable import library
+
+    def func(*arrays: np.ndarray) -> np.ndarray:
+        return np.array([statistic(*arrays)])
+
+    scores = score_arrays[0] if len(score_arrays) == 1 else tuple(score_arrays)
+    state = np.random.get_state()  # noqa: NPY002 (rliable draws from the global generator)
+    np.random.seed(seed)  # noqa: NPY002
+    try:
+        _, intervals = library.get_interval_estimates(
+            {"x": scores}, func, method="percentile", reps=reps, confidence_interval_size=confidence
+        )
+    finally:
+        np.random.set_state(state)  # noqa: NPY002
+    low, high = np.asarray(intervals["x"], dtype=np.float64).reshape(2)
     return float(low), float(high)
 
 
@@ -541,7 +560,7 @@ def build_report(
     suite: Suite,
     runs_dir: str,
     out_dir: str,
-    reps: int = 2000,
+    reps: int = DEFAULT_REPS,
     commands: tuple[str, ...] = (),
     notes: str = "",
 ) -> dict[str, Any]:
@@ -564,6 +583,7 @@ def build_report(
                 scores = score_matrix(results, variant.name, [env], key, budgets)
                 entry[key] = iqm(scores)
                 entry[f"{key}_ci"] = stratified_bootstrap_ci(iqm, scores, reps=reps)
+                entry[f"{key}_range"] = (float(np.min(scores)), float(np.max(scores)))
             entry["sps"] = float(np.median([r.sps for r in rows]))
             table[env][variant.name] = entry
 
@@ -578,6 +598,7 @@ def build_report(
                     per_env[env] = (
                         probability_of_improvement(x, y),
                         stratified_bootstrap_ci(probability_of_improvement, x, y, reps=reps),
+                        (len(x), len(y)),
                     )
             poi.setdefault(baseline, {})[key] = per_env
 
@@ -687,9 +708,12 @@ def _markdown(
         "- Score: `eval/episodic_return`, the mean greedy return over the script's eval episodes "
         "on separate eval envs. *Final* is the last evaluation (at the budget); *AUC* is the "
         "area under the eval curve divided by the budget (the mean return over training).",
-        f"- Statistics: IQM over seeds with 95% stratified-bootstrap CIs ({reps} resamples); "
-        f"P(improvement) is the probability that a random {suite.cbd} run beats a random "
-        "baseline run (rliable), with its bootstrap CI.",
+        f"- Statistics (rliable): IQM over seeds with 95% stratified-bootstrap CIs ({reps:,} "
+        f"resamples, numpy's global generator seeded with {DEFAULT_BOOTSTRAP_SEED}); "
+        "P(improvement) is the "
+        f"probability that a random {suite.cbd} run beats a random run of the other variant "
+        f"(ties count one half), with its bootstrap CI. n is the number of runs; with n < "
+        f"{MIN_RUNS_FOR_CI} no CI is shown, only the range of the runs.",
         "",
     ]
     if commands:
@@ -702,12 +726,7 @@ def _markdown(
             cells = []
             for env in envs:
                 e = table[env].get(variant.name)
-                cells.append(
-                    "–"
-                    if e is None
-                    else f"{fmt(e[key])} [{fmt(e[key + '_ci'][0])}, {fmt(e[key + '_ci'][1])}]"
-                    f" (n={e['n']})"
-                )
+                cells.append("–" if e is None else _iqm_cell(e, key))
             lines.append(f"| {variant.name} | " + " | ".join(cells) + " |")
         lines.append("")
     lines += [
@@ -721,8 +740,11 @@ def _markdown(
             cells = []
             for env in envs:
                 if env in per_env:
-                    p, (lo, hi) = per_env[env]
-                    cells.append(f"{p:.2f} [{lo:.2f}, {hi:.2f}]")
+                    p, (lo, hi), (nx, ny) = per_env[env]
+                    if min(nx, ny) < MIN_RUNS_FOR_CI:
+                        cells.append(f"{p:.2f} (n={nx} vs {ny}; no CI: n < {MIN_RUNS_FOR_CI})")
+                    else:
+                        cells.append(f"{p:.2f} [{lo:.2f}, {hi:.2f}] (n={nx} vs {ny})")
                 else:
                     cells.append("–")
             lines.append(f"| {baseline} | {key} | " + " | ".join(cells) + " |")
@@ -763,7 +785,7 @@ def _markdown(
             for f in files:
                 lines.append(f"![{env} {f}]({f})")
             lines.append("")
-    verdict = _verdict(suite, envs, table)
+    verdict = _verdict(suite, envs, table, poi)
     lines += ["## Verdict", ""] + verdict + [""]
     if notes:
         lines += [notes, ""]
@@ -779,6 +801,8 @@ def _n_note(stat: dict[str, Any]) -> str:
 def _stat_cell(stat: dict[str, Any] | None) -> str:
     if stat is None:
         return "–"
+    if stat["n"] < MIN_RUNS_FOR_CI:
+        return f"{fmt(stat['value'])} ({_n_note(stat)}; no CI: n < {MIN_RUNS_FOR_CI})"
     lo, hi = stat["ci"]
     return f"{fmt(stat['value'])} [{fmt(lo)}, {fmt(hi)}] ({_n_note(stat)})"
 
@@ -847,7 +871,10 @@ def _stability_markdown(
                 continue
             lo, hi = entry["ci"]
             nx, ny = entry["n"]
-            cells.append(f"{entry['value']:.2f} [{lo:.2f}, {hi:.2f}] (n={nx} vs {ny})")
+            if min(nx, ny) < MIN_RUNS_FOR_CI:
+                cells.append(f"{entry['value']:.2f} (n={nx} vs {ny}; no CI: n < {MIN_RUNS_FOR_CI})")
+            else:
+                cells.append(f"{entry['value']:.2f} [{lo:.2f}, {hi:.2f}] (n={nx} vs {ny})")
         lines.append(f"| {baseline} | " + " | ".join(cells) + " |")
     lines += ["", "P > 0.5 favours higher early returns for the CBD variant.", ""]
     return lines
@@ -894,29 +921,59 @@ def _perf_markdown(
     return lines
 
 
-def _verdict(suite: Suite, envs: list[str], table) -> list[str]:
+def _iqm_cell(entry: dict[str, Any], key: str) -> str:
+    """``IQM [CI] (n=…)``, or with fewer than ``MIN_RUNS_FOR_CI`` runs the range instead."""
+    if entry["n"] < MIN_RUNS_FOR_CI:
+        lo, hi = entry[f"{key}_range"]
+        return (
+            f"{fmt(entry[key])} (n={entry['n']}; range {fmt(lo)}–{fmt(hi)}, "
+            f"no CI: n < {MIN_RUNS_FOR_CI})"
+        )
+    lo, hi = entry[f"{key}_ci"]
+    return f"{fmt(entry[key])} [{fmt(lo)}, {fmt(hi)}] (n={entry['n']})"
+
+
+def poi_words(p: float, ci: tuple[float, float], n: tuple[int, int]) -> str:
+    """The wording rule (PROTOCOL.md): "better"/"worse" only where the P(improvement) CI
+    excludes 0.5, and only with at least ``MIN_RUNS_FOR_CI`` runs on each side.
+
+    Example:
+        >>> poi_words(0.9, (0.6, 1.0), (10, 10))
+        'better (P(improvement) 0.90 [0.60, 1.00], n=10 vs 10)'
+        >>> poi_words(0.6, (0.3, 0.9), (10, 10))
+        'no difference shown at this budget (P(improvement) 0.60 [0.30, 0.90], n=10 vs 10)'
+    """
+    if min(n) < MIN_RUNS_FOR_CI:
+        return f"no difference shown at this budget (n={n[0]} vs {n[1]}, too few runs for a CI)"
+    lo, hi = ci
+    figure = f"P(improvement) {p:.2f} [{lo:.2f}, {hi:.2f}], n={n[0]} vs {n[1]}"
+    if lo > 0.5:
+        return f"better ({figure})"
+    if hi < 0.5:
+        return f"worse ({figure})"
+    return f"no difference shown at this budget ({figure})"
+
+
+def _verdict(suite: Suite, envs: list[str], table, poi) -> list[str]:
+    """One line per env and other variant, on the final score and the AUC."""
     out = []
     for env in envs:
         cbd = table[env].get(suite.cbd)
         if cbd is None:
             continue
-        others = {b: table[env][b] for b in suite.baselines if b in table[env]}
-        if not others:
-            continue
-        best_name, best = max(others.items(), key=lambda kv: kv[1]["final"])
-        if cbd["final"] > best["final"] and cbd["final_ci"][0] > best["final_ci"][1]:
-            word = "beats every baseline (CIs do not overlap)"
-        elif cbd["final"] > best["final"]:
-            word = "has the highest final IQM, but the CIs overlap"
-        elif cbd["final"] == best["final"]:
-            word = "ties the best baseline"
-        else:
-            word = f"loses to {best_name}"
-        out.append(
-            f"- {env}: {suite.cbd} {word}: final IQM {fmt(cbd['final'])} vs "
-            f"{best_name} {fmt(best['final'])}; AUC {fmt(cbd['auc'])} vs "
-            f"{fmt(best['auc'])}."
-        )
+        for other in suite.baselines:
+            if other not in table[env]:
+                continue
+            parts = []
+            for key, name in (("final", "final"), ("auc", "AUC")):
+                entry = poi.get(other, {}).get(key, {}).get(env)
+                if entry is not None:
+                    parts.append(f"{name}: {poi_words(*entry)}")
+            out.append(
+                f"- {env}: {suite.cbd} against {other}: " + "; ".join(parts) + f". Final IQM "
+                f"{fmt(cbd['final'])} vs {fmt(table[env][other]['final'])}; AUC "
+                f"{fmt(cbd['auc'])} vs {fmt(table[env][other]['auc'])}."
+            )
     return out
 
 
@@ -925,7 +982,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--suite", required=True)
     parser.add_argument("--runs-dir", default="benchmarks/runs")
     parser.add_argument("--out", default=None, help="output dir (default: the suite's)")
-    parser.add_argument("--reps", type=int, default=2000, help="bootstrap resamples")
+    parser.add_argument(
+        "--reps", type=int, default=DEFAULT_REPS, help="bootstrap resamples (>= 10,000 to report)"
+    )
     parser.add_argument(
         "--command",
         action="append",

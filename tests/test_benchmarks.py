@@ -198,7 +198,8 @@ def test_report_on_fake_results(tmp_path: Path, monkeypatch: pytest.MonkeyPatch)
     assert lo <= 30.0 <= hi
     # AUC: curve held at the first eval back to 0, trapezoids, divided by the last step.
     assert cart["Base"]["auc"] == pytest.approx(3.0 * (50 + 50 + 75) / 300)
-    p, (plo, phi) = summary["poi"]["Base"]["final"]["CartPole-v1"]
+    p, (plo, phi), n = summary["poi"]["Base"]["final"]["CartPole-v1"]
+    assert n == (5, 5)
     assert p == pytest.approx(1.0) and plo <= p <= phi
     assert summary["table"]["Acrobot-v1"]["Base"]["n"] == 4
     assert summary["sps_ratio"]["CartPole-v1"] == pytest.approx(0.9)
@@ -214,7 +215,7 @@ def test_report_on_fake_results(tmp_path: Path, monkeypatch: pytest.MonkeyPatch)
         "python -m benchmarks.run --suite fake",
         "CPU cores",
         "Verdict",
-        "beats every baseline",
+        "CBD against Base: final: better (P(improvement) 1.00",
         "0.90",
     ):
         assert needle in text, needle
@@ -320,9 +321,9 @@ def test_report_stability_and_perf(tmp_path: Path, monkeypatch: pytest.MonkeyPat
         "early ≤ 100, late > 200 steps",
         "lower is steadier",
         "- The claim under test. Read the spread next to the late mean",
-        "3.0 [",
-        "(n=2 of 3)",
-        "1.00 [",
+        "3.0 (n=3; no CI: n < 5)",
+        "(n=2 of 3; no CI: n < 5)",
+        "1.00 (n=3 vs 3; no CI: n < 5)",
         "## Where the time goes (median seconds per run)",
         "| Variant | n | env | update | train | eval |",
         "| CBD | 3 | 2.0 (50%) | 2.0 (50%) | 4.0 | 5.0 |",
@@ -353,14 +354,52 @@ def test_report_says_when_cbd_loses(tmp_path: Path, monkeypatch: pytest.MonkeyPa
         "lose",
         (EnvSpec("CartPole-v1", 100),),
         (Variant("CBD", "a.py"), Variant("Base", "a.py")),
-        (0, 1, 2),
+        (0, 1, 2, 3, 4),
         cbd="CBD",
     )
     monkeypatch.setitem(suites.SUITES, "lose", suite)
     for r in suite.runs():
         write_fake_run(tmp_path / r.rel_dir, [1.0 if r.variant.name == "CBD" else 9.0], 100.0)
     report.build_report(suite, str(tmp_path), str(tmp_path / "out"), reps=50)
-    assert "CBD loses to Base" in (tmp_path / "out" / "REPORT.md").read_text()
+    text = (tmp_path / "out" / "REPORT.md").read_text()
+    assert "CBD against Base: final: worse (P(improvement) 0.00 [0.00, 0.00], n=5 vs 5)" in text
+
+
+def test_fewer_than_five_runs_print_no_ci_and_no_verdict(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    suite = Suite(
+        "few",
+        (EnvSpec("CartPole-v1", 100),),
+        (Variant("CBD", "a.py"), Variant("Base", "a.py")),
+        (0, 1, 2),
+        cbd="CBD",
+    )
+    monkeypatch.setitem(suites.SUITES, "few", suite)
+    for r in suite.runs():
+        final = (1.0 if r.variant.name == "CBD" else 9.0) + r.seed
+        write_fake_run(tmp_path / r.rel_dir, [final] * 5, 100.0)
+    report.build_report(suite, str(tmp_path), str(tmp_path / "out"), reps=50)
+    text = (tmp_path / "out" / "REPORT.md").read_text()
+    assert "2.0 (n=3; range 1.0–3.0, no CI: n < 5)" in text
+    assert "0.00 (n=3 vs 3; no CI: n < 5)" in text
+    assert "worse" not in text and "too few runs for a CI" in text
+
+
+def test_rliable_library_imports_and_gives_the_ci() -> None:
+    from rliable import library, metrics
+
+    x = np.arange(20, dtype=np.float64).reshape(10, 2)
+    np.random.seed(7)  # noqa: NPY002 (rliable draws from the global generator)
+    _, ci = library.get_interval_estimates(
+        {"x": x}, lambda s: np.array([metrics.aggregate_iqm(s)]), reps=500
+    )
+    ours = report.stratified_bootstrap_ci(report.iqm, x, reps=500, seed=7)
+    assert ours == pytest.approx(tuple(ci["x"].reshape(2)))
+    assert report.stratified_bootstrap_ci(report.iqm, x, reps=500, seed=7) == ours  # seeded
+    y = x[::-1] - 5.0
+    low, high = report.stratified_bootstrap_ci(report.probability_of_improvement, x, y, reps=200)
+    assert 0.0 <= low <= high <= 1.0
 
 
 def test_auc_and_torn_lines(tmp_path: Path) -> None:
