@@ -37,7 +37,6 @@ import numpy as np
 import torch
 import torch.nn as nn
 import torch.nn.functional as F
-import tyro
 from gymnasium import spaces
 
 import cbd_wrappers.envs  # noqa: F401 (registers the cbd/MetaDrive-* ids, no MetaDrive import)
@@ -45,6 +44,7 @@ from cbd_wrappers import BeliefStore, CBDBeliefVectorWrapper, make_schedule
 from cbd_wrappers.preference import discrete_preference, mixture_probs, sample_categorical
 from cbd_wrappers.smoothing import expected_value
 from cleanrl_cbd import common
+from cleanrl_cbd.checkpoint import Checkpointer
 from cleanrl_cbd.common import DiscreteReplayBuffer as ReplayBuffer
 from cleanrl_cbd.common import parse_env_kwargs
 
@@ -59,8 +59,6 @@ class Args(common.RunArgs):
     """if toggled, cuda is used when available (small MLPs are faster on CPU)"""
     threads: int = 1
     """torch intra-op threads (1 is fastest for these small networks)"""
-    progress: bool = True
-    """show a progress bar (only when stdout is a TTY)"""
 
     # Algorithm specific arguments
     env_id: str = "CartPole-v1"
@@ -163,8 +161,8 @@ def check_args(args: Args) -> None:
     """Reject bad settings with a message that names the flag."""
     common.require_positive(args, "total_timesteps", "num_envs", "buffer_size", "batch_size")
     common.require_positive(args, "train_frequency", "gradient_steps", "target_network_frequency")
-    common.require_positive(args, "n_categories", "eval_episodes", "threads", "top_k")
-    common.require_positive(args, "frame_stack", "log_every")
+    common.require_positive(args, "n_categories", "eval_episodes", "threads", "top_k", "log_every")
+    common.require_positive(args, "frame_stack")
     common.require_unit(args, "beta_start", "beta_final", "start_e", "end_e", "tau", "gamma")
     fractions = ("exploration_fraction", "beta_fraction", "temperature_fraction")
     common.require_unit(args, *fractions, open_left=True)
@@ -206,6 +204,14 @@ def make_vector_env(
             f"{env_id} has {act} and {obs}"
         )
     return envs
+
+
+def validate(args: Args) -> None:
+    """The command line's checks before anything is written: flags, env id, spaces, model."""
+    check_args(args)
+    common.check_action_space(args, spaces.Discrete, "cbd_dqn", "cbd_sac_continuous")
+    if args.load_model:
+        common.load_model_file(args.load_model, ["q_network"], "cbd_dqn")
 
 
 # ALGO LOGIC: initialize agent here:
@@ -264,21 +270,13 @@ def evaluate(
     q_network: QNetwork, envs: gym.vector.VectorEnv, seed: int, device: torch.device
 ) -> np.ndarray:
     """Greedy returns of one episode per eval env (the same reset seeds every call)."""
-    n, start = envs.num_envs, int(envs.single_action_space.start)
-    obs, _ = envs.reset(seed=[seed + i for i in range(n)])
-    returns, running = np.zeros(n), np.ones(n, dtype=bool)
-    was_training = q_network.training
-    q_network.eval()
-    with torch.no_grad():
-        while running.any():
-            q_values = q_network(torch.as_tensor(obs, device=device))
-            # Q-values are indexed 0..n-1; a Discrete(n, start) env takes start..start+n-1.
-            actions = q_values.argmax(dim=1).cpu().numpy() + start
-            obs, rewards, terminated, truncated, _ = envs.step(actions)
-            returns += rewards * running
-            running &= ~(terminated | truncated)
-    q_network.train(was_training)
-    return returns
+    start = int(envs.single_action_space.start)  # Q-values index 0..n-1, the env start..start+n-1
+
+    @torch.no_grad()
+    def policy(obs: np.ndarray) -> np.ndarray:
+        return q_network(torch.as_tensor(obs, device=device)).argmax(dim=1).cpu().numpy() + start
+
+    return np.asarray(common.first_episode_returns(envs, policy, seed))
 
 
 def default_run_name(args: Args) -> str:
@@ -293,25 +291,20 @@ def main(args: Args) -> dict[str, Any]:
     # TRY NOT TO MODIFY: seeding
     common.seed_everything(args.seed, args.torch_deterministic, args.threads)
     device = common.pick_device(args.cuda)
-    # The script's own draws (ε, exploratory actions, replay indices) all come from this one
-    # generator, identically with and without CBD.
+    # ε, exploratory actions and replay indices: one generator, identically with and without CBD
     rng = np.random.default_rng(args.seed)
     eval_seed = args.seed + 100_000
     env_kwargs = parse_env_kwargs(args.env_kwargs)
 
     if args.eval_only:  # on envs with the model's own --env-kwargs (unless given), --frame-stack
-        assert args.load_model is not None
-        checkpoint = common.load_model_file(args.load_model, ["q_network"], "cbd_dqn")
+        checkpoint = common.load_model_file(str(args.load_model), ["q_network"], "cbd_dqn")
         meta = checkpoint.get("meta", {})
         kwargs, stack = env_kwargs or meta.get("env_kwargs", {}), int(meta.get("frame_stack", 4))
-        envs = make_vector_env(
-            args.env_id, args.eval_episodes, eval_seed, kwargs, stack, args.vector_env
-        )
+        n, vector_env = args.eval_episodes, args.vector_env
+        envs = make_vector_env(args.env_id, n, eval_seed, kwargs, stack, vector_env)
         hidden = tuple(int(h) for h in meta.get("hidden_sizes", (64, 64)))
-        n_actions = int(envs.single_action_space.n)
-        q_network = QNetwork(
-            envs.single_observation_space, n_actions, hidden, meta.get("dueling", False)
-        )
+        spaces_ = envs.single_observation_space, int(envs.single_action_space.n)
+        q_network = QNetwork(*spaces_, hidden, meta.get("dueling", False))
         q_network.load_state_dict(checkpoint["q_network"])
         returns = evaluate(q_network.to(device), envs, eval_seed, device)
         envs.close()
@@ -320,7 +313,6 @@ def main(args: Args) -> dict[str, Any]:
 
     run_dir, logger = common.start_run(args, default_run_name(args))
 
-    # env setup
     video_dir = os.path.join(run_dir, "videos") if args.capture_video else None
     envs: gym.vector.VectorEnv = make_vector_env(
         args.env_id, args.num_envs, args.seed, env_kwargs, args.frame_stack, args.vector_env,
@@ -359,9 +351,10 @@ def main(args: Args) -> dict[str, Any]:
     rb = ReplayBuffer(args.buffer_size, obs_space)
     if pixels:
         print(f"replay buffer: {(rb.obs.nbytes + rb.next_obs.nbytes) / 2**30:.1f} GiB of uint8")
-    # ε-greedy's exploratory policy; --explore belief mixes it with P_k by eq. 7.
-    uniform_policy = torch.full((args.num_envs, n_actions), 1.0 / n_actions)
+    uniform_policy = torch.full((args.num_envs, n_actions), 1.0 / n_actions)  # eq. 7 mixes it
 
+    live = dict(q_network=q_network, target_network=target_network, optimizer=optimizer, rb=rb)
+    live["rng"], ckpt = rng, Checkpointer(run_dir, args, "cbd_dqn", logger)
     episodes = common.EpisodeLog(logger)
     progress = common.Progress(args.total_timesteps, args.progress)
     start_time, eval_time = time.time(), 0.0
@@ -372,6 +365,11 @@ def main(args: Args) -> dict[str, Any]:
 
     # TRY NOT TO MODIFY: start the game
     obs, info = envs.reset(seed=args.seed)
+    if args.resume:  # everything above was built as at the start; now the checkpoint's state
+        v = ckpt.resume(live, envs, store)
+        global_step, n_gradient_steps, n_phases = v["global_step"], v["gradient_steps"], v["phases"]
+        next_train, next_eval, last_eval = v["next_train"], v["next_eval"], v["last_eval"]
+        obs, info = v.get("__reset__") or (v["obs"], {"cbd": {"prior": v["prior"]}})
     while global_step < args.total_timesteps:
         # ALGO LOGIC: ε-greedy; both uniforms are drawn every step: both modes use the RNG alike
         frac_e = min(global_step / (args.exploration_fraction * args.total_timesteps), 1.0)
@@ -468,12 +466,15 @@ def main(args: Args) -> dict[str, Any]:
             eval_time += time.time() - eval_start
             last_eval = float(returns.mean())
             sps = int(global_step / max(time.time() - start_time - eval_time, 1e-9))
+            std, final = float(returns.std()), global_step >= args.total_timesteps
             record = {"eval/episodic_return": last_eval, "charts/SPS": sps}
-            record["eval/episodic_return_std"] = float(returns.std())
-            if global_step >= args.total_timesteps:
-                record["final"] = True
-            logger.log(global_step, record)
+            logger.log(global_step, record | {"eval/episodic_return_std": std, "final": final})
 
+        if ckpt.due(global_step):
+            prior = info["cbd"]["prior"] if store is not None else None
+            state = dict(global_step=global_step, gradient_steps=n_gradient_steps, phases=n_phases)
+            state |= dict(next_train=next_train, next_eval=next_eval, last_eval=last_eval)
+            ckpt.save(global_step, live | state | dict(obs=obs, prior=prior), envs, store)
         postfix = {"ret": f"{episodes.recent_mean:.1f}", "eval": f"{last_eval:.1f}"}
         progress.update(args.num_envs, **(postfix if global_step % 500 < args.num_envs else {}))
 
@@ -496,4 +497,4 @@ def main(args: Args) -> dict[str, Any]:
 
 
 if __name__ == "__main__":
-    main(tyro.cli(Args))
+    common.cli(main, Args, "cbd_dqn", validate)

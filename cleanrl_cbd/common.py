@@ -56,6 +56,12 @@ class RunArgs:
     """the folder that holds the run folders"""
     run_name: str | None = None
     """the run folder's name (default: <env>__<variant>__<seed>__<time>)"""
+    progress: bool = True
+    """show a progress bar (only when stdout is a TTY)"""
+    checkpoint_every: int = 0
+    """env steps between checkpoints into `<run>/checkpoints` (0: none); see `--resume`"""
+    resume: str | None = None
+    """a run folder to continue from its last checkpoint (pass the flags it was started with)"""
 
 
 def flag(name: str) -> str:
@@ -142,14 +148,35 @@ class MetricLogger:
         '{"step": 10, "charts/SPS": 100}'
     """
 
-    def __init__(self, run_dir: str, hyperparameters: Mapping[str, Any] | None = None) -> None:
+    def __init__(
+        self,
+        run_dir: str,
+        hyperparameters: Mapping[str, Any] | None = None,
+        purge_step: int | None = None,
+        truncate_at: int | None = None,
+    ) -> None:
+        """``purge_step`` and ``truncate_at`` resume a run: TensorBoard drops the events from
+        ``purge_step`` on and ``metrics.jsonl`` is cut back to ``truncate_at`` bytes."""
         from torch.utils.tensorboard import SummaryWriter
 
-        self.writer = SummaryWriter(run_dir)
+        self.writer = SummaryWriter(run_dir, purge_step=purge_step)
         if hyperparameters:
             rows = "\n".join(f"|{k}|{v}|" for k, v in hyperparameters.items())
             self.writer.add_text("hyperparameters", "|param|value|\n|-|-|\n" + rows)
-        self.file = open(os.path.join(run_dir, "metrics.jsonl"), "a", encoding="utf-8")  # noqa: SIM115
+        path = os.path.join(run_dir, "metrics.jsonl")
+        if truncate_at is not None:
+            if not os.path.isfile(path) or os.path.getsize(path) < truncate_at:
+                raise ValueError(f"{path} is shorter than the checkpoint's position {truncate_at}")
+            os.truncate(path, truncate_at)
+        self.file = open(path, "a", encoding="utf-8")  # noqa: SIM115
+
+    def sync(self) -> int:
+        """Flush both logs to disk; returns the byte offset of ``metrics.jsonl`` (a checkpoint's
+        metric position)."""
+        self.file.flush()
+        os.fsync(self.file.fileno())
+        self.writer.flush()
+        return self.file.tell()
 
     def log(self, step: int, values: Mapping[str, Any]) -> None:
         for key, value in values.items():
@@ -172,6 +199,13 @@ def start_run(
     ``wandb_project_name`` and ``wandb_entity``. Returns (run folder, metric logger).
     """
     config = asdict(args) if is_dataclass(args) else dict(vars(args))
+    if getattr(args, "resume", None):  # the run's own folder, config.json as it was written
+        from cleanrl_cbd import checkpoint
+
+        run_dir = args.resume
+        manifest = checkpoint.read_manifest(run_dir, None)
+        offset = manifest["metrics_offset"]
+        return run_dir, MetricLogger(run_dir, None, int(manifest["step"]), offset)
     run_name = args.run_name or default_name
     run_dir = os.path.join(args.output_dir, run_name)
     try:
@@ -316,8 +350,11 @@ def first_episode_returns(
 
     Returns each env's first episode return, read from the vector ``RecordEpisodeStatistics``
     layout (so the raw score, whatever reward wrappers sit inside); later episodes of envs that
-    finish early are ignored. The caller bounds the episode length (``TimeLimit``).
+    finish early are ignored. The caller bounds the episode length (``TimeLimit``). Envs
+    without the statistics wrapper get one for this call.
     """
+    if not isinstance(envs, gym.wrappers.vector.RecordEpisodeStatistics):
+        envs = gym.wrappers.vector.RecordEpisodeStatistics(envs)
     returns = np.full(envs.num_envs, np.nan)
     obs, _ = envs.reset(seed=seed)
     while np.isnan(returns).any():
@@ -540,3 +577,152 @@ class DiscreteReplayBuffer:
     def sample_idx(self, batch_size: int, rng: np.random.Generator) -> np.ndarray:
         """``batch_size`` uniform indices of stored transitions, from the caller's generator."""
         return rng.integers(0, len(self), size=batch_size)
+
+    def state_dict(self) -> dict[str, Any]:
+        """The filled part of the buffer and its position (a checkpoint's replay data)."""
+        n = len(self)
+        names = ("obs", "next_obs", "actions", "rewards", "terminated")
+        return {"pos": self.pos, "full": self.full} | {k: getattr(self, k)[:n] for k in names}
+
+    def load_state_dict(self, state: Mapping[str, Any]) -> None:
+        _load_rows(self, state, ("obs", "next_obs", "actions", "rewards", "terminated"))
+        self.pos, self.full = int(state["pos"]), bool(state["full"])
+
+
+def _load_rows(buffer: Any, state: Mapping[str, Any], names: Iterable[str]) -> None:
+    """Copy saved rows into a buffer's arrays, checking that the shapes fit."""
+    for name in names:
+        rows, target = np.asarray(state[name]), getattr(buffer, name)
+        if rows.shape[1:] != target.shape[1:] or len(rows) > len(target):
+            raise ValueError(
+                f"replay buffer {name} has shape {rows.shape}, not (<= {target.shape})"
+            )
+        target[: len(rows)] = rows
+
+
+class ContinuousReplayBuffer:
+    """Fixed-size numpy ring buffer of float32 transitions with its own generator (it does not
+    touch the global RNG), for continuous actions.
+
+    Example:
+        >>> rb = ContinuousReplayBuffer(4, (2,), 1, seed=0, device="cpu")
+        >>> rb.add(np.zeros((3, 2)), np.ones((3, 2)), np.zeros((3, 1)), np.ones(3), np.zeros(3))
+        >>> rb.size, tuple(rb.sample(5).obs.shape)
+        (3, (5, 2))
+    """
+
+    NAMES = ("obs", "next_obs", "actions", "rewards", "terminations")
+
+    def __init__(
+        self, capacity: int, obs_shape: tuple[int, ...], act_dim: int, seed: int, device: Any
+    ) -> None:
+        self.capacity, self.device = int(capacity), device
+        obs_rows = (self.capacity, *obs_shape)
+        self.obs, self.next_obs = np.zeros(obs_rows, np.float32), np.zeros(obs_rows, np.float32)
+        self.actions = np.zeros((self.capacity, act_dim), dtype=np.float32)
+        self.rewards, self.terminations = np.zeros((2, self.capacity), np.float32)
+        self.pos, self.size = 0, 0
+        self.rng = np.random.default_rng(seed)
+
+    def add(self, obs: Any, next_obs: Any, actions: Any, rewards: Any, terminations: Any) -> None:
+        n = len(obs)
+        idx = (self.pos + np.arange(n)) % self.capacity
+        self.obs[idx], self.next_obs[idx] = obs, next_obs
+        self.actions[idx] = np.asarray(actions).reshape(n, -1)
+        self.rewards[idx], self.terminations[idx] = rewards, terminations
+        self.pos = int((self.pos + n) % self.capacity)
+        self.size = min(self.size + n, self.capacity)
+
+    def sample(self, batch_size: int) -> Any:
+        """Tensors on the device, plus the host observations (``obs_np``, ``next_obs_np``)."""
+        from types import SimpleNamespace
+
+        idx = self.rng.integers(0, self.size, size=batch_size)
+        host = {name: getattr(self, name)[idx] for name in self.NAMES}
+        batch = {name: torch.as_tensor(x, device=self.device) for name, x in host.items()}
+        return SimpleNamespace(obs_np=host["obs"], next_obs_np=host["next_obs"], **batch)
+
+    def state_dict(self) -> dict[str, Any]:
+        """The filled part, the position and the generator (a checkpoint's replay data)."""
+        rows = {name: getattr(self, name)[: self.size] for name in self.NAMES}
+        return {"pos": self.pos, "size": self.size, "rng": self.rng} | rows
+
+    def load_state_dict(self, state: Mapping[str, Any]) -> None:
+        _load_rows(self, state, self.NAMES)
+        self.pos, self.size = int(state["pos"]), int(state["size"])
+        self.rng.bit_generator.state = state["rng"]
+
+
+# ---------------------------------------------------------------- the command line
+
+
+def check_output_dir(path: str) -> None:
+    """``path`` can be created as a folder (nothing is created): its first existing ancestor
+    must be a writable folder."""
+    parent = os.path.abspath(path)
+    while not os.path.exists(parent):
+        parent = os.path.dirname(parent)
+    if not os.path.isdir(parent):
+        raise ValueError(
+            f"cannot create the run folder under {path!r}: {parent!r} is a file, not a folder "
+            "(choose another --output-dir)"
+        )
+    if not os.access(parent, os.W_OK | os.X_OK):
+        raise ValueError(
+            f"cannot create the run folder under {path!r}: {parent!r} is not writable "
+            "(choose another --output-dir)"
+        )
+
+
+def check_action_space(args: Any, kind: type, script: str, use: str) -> None:
+    """``args.env_id`` is known and its action space is a ``kind`` (one env is made, with
+    ``args.env_kwargs`` where the script has them, and closed); else ``use`` is named.
+
+    Example:
+        >>> from types import SimpleNamespace
+        >>> bad = SimpleNamespace(env_id="Pendulum-v1")
+        >>> check_action_space(bad, spaces.Discrete, "cbd_dqn", "sac")  # doctest: +ELLIPSIS
+        Traceback (most recent call last):
+        ...
+        TypeError: cbd_dqn needs a Discrete action space, Pendulum-v1 has Box: use sac.py
+    """
+    env_id = args.env_id
+    check_env_id(env_id)
+    env = gym.make(env_id, **parse_env_kwargs(getattr(args, "env_kwargs", "{}")))
+    space = env.action_space
+    env.close()
+    if not isinstance(space, kind):
+        raise TypeError(
+            f"{script} needs a {kind.__name__} action space, {env_id} has "
+            f"{type(space).__name__}: use {use}.py"
+        )
+
+
+def cli(main: Callable[[Any], Any], args_cls: type, script: str, validate: Callable) -> Any:
+    """Parse the flags with tyro, check them, run ``main``.
+
+    Bad input (a ``ValueError`` or ``TypeError`` of ``validate``, the output folder, or a
+    ``--resume`` checkpoint that is missing, corrupt, of another script or of other flags) is
+    one line on stderr, ``error: <problem and fix>``, and exit status 2, before anything is
+    written. Errors inside ``main`` are not converted.
+    """
+    import tyro
+
+    from cleanrl_cbd import checkpoint
+
+    args = tyro.cli(args_cls)
+    try:
+        validate(args)
+        if args.resume:
+            checkpoint.read_manifest(args.resume, script, checkpoint.config_of(args))
+            if os.path.exists(os.path.join(args.resume, "DONE")):
+                raise ValueError(f"--resume {args.resume!r} has finished (DONE): nothing to resume")
+        else:
+            check_output_dir(os.path.join(args.output_dir, args.run_name or "run"))
+        if args.checkpoint_every < 0:
+            raise ValueError(f"--checkpoint-every must be >= 0, got {args.checkpoint_every}")
+    except (ValueError, TypeError) as exc:
+        message = " ".join(str(exc).split())  # one line, whatever the message held
+        print(f"error: {message}", file=sys.stderr)
+        sys.exit(2)
+    return main(args)
