@@ -4,7 +4,8 @@ Runs land in ``<runs-dir>/<suite>/<env>/<variant>/seed<k>/`` (metrics.jsonl, con
 TensorBoard events, stdout.log, command.json). The fair trial's suites (``Suite.tuned``) add each
 variant's tuned flags from ``benchmarks/tuned/`` and refuse, with the command to tune it, a
 variant whose tuned configuration is missing. A run with a ``DONE`` marker is skipped, so an
-interrupted suite resumes where it stopped; a half-finished run is started again from scratch.
+interrupted suite resumes where it stopped; a half-finished run continues from its checkpoint
+(``--extra=--checkpoint-every=N``) or, without one, is started again from scratch.
 
 Example:
     python -m benchmarks.run --suite classic --jobs 2            # local process pool
@@ -80,20 +81,23 @@ def plan(
 
 
 def run_job(job: Job, cwd: str = REPO_ROOT) -> dict[str, Any]:
-    """Run one job to completion (restarting a partial one); return its status."""
+    """Run one job to completion; return its status. A partial run with a checkpoint (its
+    command had ``--checkpoint-every``) continues from it with ``--resume``; one without is
+    started again from scratch."""
     if is_done(job.run_dir):
         return {"run": job.run.rel_dir, "status": "skipped", "seconds": 0.0}
-    if os.path.exists(job.run_dir):
+    resume = os.path.exists(os.path.join(job.run_dir, "checkpoint.json"))
+    if os.path.exists(job.run_dir) and not resume:
         shutil.rmtree(job.run_dir)  # a partial run: its metrics would be appended to
-    os.makedirs(job.run_dir)
+    os.makedirs(job.run_dir, exist_ok=True)
+    command = [*job.command, "--resume", job.run_dir] if resume else list(job.command)
     with open(os.path.join(job.run_dir, "command.json"), "w", encoding="utf-8") as fh:
-        json.dump({"command": list(job.command), "cwd": cwd}, fh)
+        json.dump({"command": command, "cwd": cwd}, fh)
     env = dict(os.environ, OMP_NUM_THREADS="1", MKL_NUM_THREADS="1")
     start = time.time()
-    with open(os.path.join(job.run_dir, "stdout.log"), "w", encoding="utf-8") as log:
-        proc = subprocess.run(
-            list(job.command), cwd=cwd, stdout=log, stderr=subprocess.STDOUT, env=env
-        )
+    mode = "a" if resume else "w"
+    with open(os.path.join(job.run_dir, "stdout.log"), mode, encoding="utf-8") as log:
+        proc = subprocess.run(command, cwd=cwd, stdout=log, stderr=subprocess.STDOUT, env=env)
     seconds = time.time() - start
     status = (
         "ok" if proc.returncode == 0 and is_done(job.run_dir) else f"failed ({proc.returncode})"

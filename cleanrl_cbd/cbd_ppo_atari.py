@@ -36,13 +36,13 @@ import numpy as np
 import torch
 import torch.nn as nn
 import torch.optim as optim
-import tyro
 from gymnasium.vector import VectorEnv
 from torch import Tensor
 
 from cbd_wrappers import BeliefStore, ConstantSchedule, LinearSchedule, Schedule
 from cbd_wrappers.preference import categorical_entropy, mixture_log_probs, sample_categorical
 from cleanrl_cbd import common
+from cleanrl_cbd.checkpoint import Checkpointer
 
 
 @dataclass
@@ -139,6 +139,8 @@ def check_args(args: Args) -> None:
     """Fill in the derived sizes; raise ``ValueError`` with a clear message on bad input."""
     if not args.env_id.startswith("ALE/"):
         raise ValueError(f"--env-id must be an Atari id (ALE/<Game>-v5), got {args.env_id!r}")
+    gym.register_envs(ale_py)
+    common.check_env_id(args.env_id)
     common.require_positive(args, "num_envs", "num_steps", "num_minibatches", "update_epochs")
     common.require_positive(args, "n_categories", "eval_max_steps")
     common.require_non_negative(args, "eval_episodes", "eval_every")
@@ -184,16 +186,11 @@ class Agent(nn.Module):
     def __init__(self, n_actions: int) -> None:
         super().__init__()
         self.network = nn.Sequential(
-            layer_init(nn.Conv2d(4, 32, 8, stride=4)),
-            nn.ReLU(),
-            layer_init(nn.Conv2d(32, 64, 4, stride=2)),
-            nn.ReLU(),
-            layer_init(nn.Conv2d(64, 64, 3, stride=1)),
-            nn.ReLU(),
-            nn.Flatten(),
-            layer_init(nn.Linear(64 * 7 * 7, 512)),
-            nn.ReLU(),
-        )
+            layer_init(nn.Conv2d(4, 32, 8, stride=4)), nn.ReLU(),
+            layer_init(nn.Conv2d(32, 64, 4, stride=2)), nn.ReLU(),
+            layer_init(nn.Conv2d(64, 64, 3, stride=1)), nn.ReLU(), nn.Flatten(),
+            layer_init(nn.Linear(64 * 7 * 7, 512)), nn.ReLU(),
+        )  # fmt: skip
         self.actor = layer_init(nn.Linear(512, n_actions), std=0.01)
         self.critic = layer_init(nn.Linear(512, 1), std=1)
 
@@ -309,9 +306,7 @@ def main(args: Args) -> dict[str, Any]:
     obs = torch.zeros(shape + obs_space.shape, dtype=torch.uint8, device=device)
     actions = torch.zeros(shape, dtype=torch.long, device=device)
     logprobs = torch.zeros(shape, device=device)
-    rewards = torch.zeros(shape, device=device)
-    ends = torch.zeros(shape, device=device)
-    values = torch.zeros(shape, device=device)
+    rewards, ends, values = (torch.zeros(shape, device=device) for _ in range(3))
     log_priors = torch.zeros(shape + (n_actions,), device=device)
     betas = torch.zeros(shape, device=device)
 
@@ -321,6 +316,13 @@ def main(args: Args) -> dict[str, Any]:
     eval_history: list[tuple[int, float]] = []
     next_eval = args.eval_every if args.eval_every > 0 else None
     next_obs_np, info = envs.reset(seed=args.seed)
+    live, first = dict(agent=agent, optimizer=optimizer, shuffle_rng=shuffle_rng), 1
+    ckpt = Checkpointer(run_dir, args, "cbd_ppo_atari", logger)
+    if args.resume:  # ALE's state is not captured: its episodes restart from a derived seed
+        v = ckpt.resume(live, envs, store)
+        first, global_step, next_eval = v["iteration"], v["step"], v["next_eval"]
+        next_obs_np, info = v.get("__reset__") or (v["next_obs"], {"lives": v["prev_lives"]})
+        eval_history = [(int(step), float(mean)) for step, mean in v["evals"]]
     next_obs = torch.as_tensor(next_obs_np, device=device)
     prev_lives = np.asarray(info.get("lives", np.zeros(args.num_envs)), dtype=np.int64)
 
@@ -341,7 +343,7 @@ def main(args: Args) -> dict[str, Any]:
 
     progress = common.Progress(args.num_iterations * args.batch_size)
     start_time = time.perf_counter()
-    for iteration in range(1, args.num_iterations + 1):
+    for iteration in range(first, args.num_iterations + 1):
         # Annealing the rate if instructed to do so.
         if args.anneal_lr:
             frac = 1.0 - (iteration - 1.0) / args.num_iterations
@@ -456,15 +458,11 @@ def main(args: Args) -> dict[str, Any]:
         # SPS leaves out evaluation time, so --eval-every does not change the training speed.
         train_seconds = time.perf_counter() - start_time - timer.seconds.get("eval", 0.0)
         sps = global_step / max(train_seconds, 1e-9)
-        last_losses = {
-            "losses/value_loss": v_loss.item(),
-            "losses/policy_loss": pg_loss.item(),
-            "losses/entropy": entropy_loss.item(),
-            "losses/old_approx_kl": old_approx_kl.item(),
-            "losses/approx_kl": approx_kl.item(),
-            "losses/clipfrac": float(np.mean(clipfracs)),
-            "losses/explained_variance": float(explained_var),
-        }
+        names = ("value_loss", "policy_loss", "entropy", "old_approx_kl", "approx_kl")
+        losses = (v_loss, pg_loss, entropy_loss, old_approx_kl, approx_kl)
+        last_losses = {f"losses/{k}": x.item() for k, x in zip(names, losses, strict=True)}
+        last_losses["losses/clipfrac"] = float(np.mean(clipfracs))
+        last_losses["losses/explained_variance"] = float(explained_var)
         cbd_metrics: dict[str, float] = {"cbd/beta": float(betas[-1, 0])}
         if store is not None:
             entropy = categorical_entropy(log_priors.reshape(-1, n_actions).double()).mean()
@@ -475,16 +473,18 @@ def main(args: Args) -> dict[str, Any]:
         record = {"charts/learning_rate": lr, **last_losses, **cbd_metrics, "charts/SPS": sps}
         logger.log(global_step, record)
         progress.update(args.batch_size, sps=int(sps), ret=f"{episodes.recent_mean:.1f}")
+        if ckpt.due(global_step):
+            state = dict(iteration=iteration + 1, step=global_step, next_eval=next_eval)
+            state |= dict(next_obs=next_obs_np, prev_lives=prev_lives, evals=eval_history)
+            ckpt.save(global_step, live | state, envs, store)
 
     progress.close()
     run_eval(global_step)
     logger.log(global_step, timer.record())
 
     if args.save_model:
-        state = {"agent": agent.state_dict(), "optimizer": optimizer.state_dict()}
-        torch.save(state, f"{run_dir}/model.pt")
-        if store is not None:
-            store.save(f"{run_dir}/beliefs.npz")
+        model = {"agent": agent.state_dict(), "optimizer": optimizer.state_dict()}
+        common.save_model(run_dir, model, store)
 
     envs.close()
     if eval_envs is not None:
@@ -496,4 +496,4 @@ def main(args: Args) -> dict[str, Any]:
 
 
 if __name__ == "__main__":
-    main(tyro.cli(Args))
+    common.cli(main, Args, "cbd_ppo_atari", check_args)

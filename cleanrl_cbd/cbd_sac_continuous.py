@@ -19,7 +19,6 @@ from __future__ import annotations
 import os
 import time
 from dataclasses import dataclass
-from types import SimpleNamespace
 from typing import Any, Literal
 
 import gymnasium as gym
@@ -27,11 +26,12 @@ import numpy as np
 import torch
 import torch.nn as nn
 import torch.nn.functional as F
-import tyro
 
 from cbd_wrappers import BeliefStore, CBDBeliefVectorWrapper, ConstantSchedule, LinearSchedule
 from cbd_wrappers.preference import gaussian_preference, sample_squashed
 from cleanrl_cbd import common
+from cleanrl_cbd.checkpoint import Checkpointer
+from cleanrl_cbd.common import ContinuousReplayBuffer as ReplayBuffer
 
 
 @dataclass
@@ -130,6 +130,12 @@ def check_spaces(envs: gym.vector.VectorEnv, env_id: str) -> None:
         )
 
 
+def validate(args: Args) -> None:
+    """The command line's checks before anything is written: flags, env id, spaces."""
+    check_args(args)
+    common.check_action_space(args, gym.spaces.Box, "cbd_sac_continuous", "cbd_dqn")
+
+
 def make_env(env_id: str, idx: int, capture_video: bool, video_dir: str) -> Any:
     def thunk() -> gym.Env:
         if capture_video and idx == 0:
@@ -203,38 +209,6 @@ def belief_prior(store: BeliefStore | None, k: np.ndarray, act_dim: int, device:
         mean = torch.zeros(len(k), act_dim, device=device)
         return mean, torch.ones_like(mean)
     return store.prior_torch(k, device)
-
-
-class ReplayBuffer:
-    """Fixed-size numpy ring buffer with its own generator (does not touch global RNG)."""
-
-    def __init__(
-        self, capacity: int, obs_shape: tuple[int, ...], act_dim: int, seed: int, device: Any
-    ) -> None:
-        self.capacity, self.device = int(capacity), device
-        obs_rows = (self.capacity, *obs_shape)
-        self.obs, self.next_obs = np.zeros(obs_rows, np.float32), np.zeros(obs_rows, np.float32)
-        self.actions = np.zeros((self.capacity, act_dim), dtype=np.float32)
-        self.rewards, self.terminations = np.zeros((2, self.capacity), np.float32)
-        self.pos, self.size = 0, 0
-        self.rng = np.random.default_rng(seed)
-
-    def add(self, obs: Any, next_obs: Any, actions: Any, rewards: Any, terminations: Any) -> None:
-        n = len(obs)
-        idx = (self.pos + np.arange(n)) % self.capacity
-        self.obs[idx], self.next_obs[idx] = obs, next_obs
-        self.actions[idx] = np.asarray(actions).reshape(n, -1)
-        self.rewards[idx], self.terminations[idx] = rewards, terminations
-        self.pos = int((self.pos + n) % self.capacity)
-        self.size = min(self.size + n, self.capacity)
-
-    def sample(self, batch_size: int) -> SimpleNamespace:
-        """Tensors on the device, plus the host observations (``obs_np``, ``next_obs_np``)."""
-        idx = self.rng.integers(0, self.size, size=batch_size)
-        names = ("obs", "next_obs", "actions", "rewards", "terminations")
-        host = {name: getattr(self, name)[idx] for name in names}
-        batch = {name: torch.as_tensor(x, device=self.device) for name, x in host.items()}
-        return SimpleNamespace(obs_np=host["obs"], next_obs_np=host["next_obs"], **batch)
 
 
 def evaluate(
@@ -337,6 +311,11 @@ def main(args: Args) -> dict[str, Any]:
     envs.single_action_space.seed(args.seed)
     envs.action_space.seed(args.seed)
     eval_seed = args.seed + 100_000
+    live = dict(actor=actor, qf1=qf1, qf2=qf2, qf1_target=qf1_target, qf2_target=qf2_target, rb=rb)
+    live |= dict(q_optimizer=q_optimizer, actor_optimizer=actor_optimizer)
+    if args.autotune:
+        live |= dict(log_alpha=log_alpha, a_optimizer=a_optimizer)
+    ckpt = Checkpointer(run_dir, args, "cbd_sac_continuous", logger)
 
     def run_eval(step: int, beta: float) -> list[float]:
         if not args.eval_episodes:
@@ -351,8 +330,13 @@ def main(args: Args) -> dict[str, Any]:
     obs, infos = envs.reset(seed=args.seed)
     num_iterations = args.total_timesteps // args.num_envs
     progress = common.Progress(num_iterations * args.num_envs)
-    n_updates, global_step, last_eval, last_log = 0, 0, 0, -100
-    for iteration in range(num_iterations):
+    n_updates, global_step, last_eval, last_log, start = 0, 0, 0, -100, 0
+    if args.resume:  # everything above was built as at the start; now the checkpoint's state
+        v = ckpt.resume(live, envs, store)
+        n_updates, last_eval, last_log = v["updates"], v["last_eval"], v["last_log"]
+        alpha, start = v["alpha"], v["iteration"]
+        obs, infos = v.get("__reset__") or (v["obs"], {"cbd": {"category": v["category"]}})
+    for iteration in range(start, num_iterations):
         global_step = iteration * args.num_envs  # env steps taken before this one
         beta = beta_schedule(global_step)
         # ALGO LOGIC: put action logic here
@@ -463,6 +447,11 @@ def main(args: Args) -> dict[str, Any]:
             last_eval = global_step
             if iteration < num_iterations - 1:
                 run_eval(global_step, beta)
+        if ckpt.due(global_step):
+            state = dict(iteration=iteration + 1, updates=n_updates, alpha=alpha, obs=obs)
+            state |= dict(last_eval=last_eval, last_log=last_log)
+            state["category"] = infos["cbd"]["category"] if store is not None else None
+            ckpt.save(global_step, live | state, envs, store)
 
     progress.close()
     if isinstance(envs, CBDBeliefVectorWrapper):
@@ -496,4 +485,4 @@ def main(args: Args) -> dict[str, Any]:
 
 
 if __name__ == "__main__":
-    main(tyro.cli(Args))
+    common.cli(main, Args, "cbd_sac_continuous", validate)

@@ -330,9 +330,11 @@ def capture_envs(envs: Any, packer: _Packer) -> dict[str, Any]:
     :func:`env_exact`, every sub-env's state."""
     state: dict[str, Any] = {"exact": env_exact(envs), "vector": [], "envs": []}
     for i, layer in enumerate(_vector_chain(envs)):
-        attrs: dict[str, Any] = {}  # nothing of the base vector env of envs that restart
         if state["exact"] or isinstance(layer, gym.vector.VectorWrapper):
             attrs = _capture_attrs(layer, f"env.v{i}", packer)
+        else:  # the base vector env of envs that restart: only its spaces' generators
+            attrs = _capture_attrs(layer, "", _Packer())
+            attrs = {k: v for k, v in attrs.items() if isinstance(v, dict) and "__space_rng__" in v}
         rows = getattr(layer, "_rows", None)
         if rows is not None:  # the belief wrapper's pairs waiting to be credited
             attrs["__rows__"] = _capture_attrs(rows, f"env.v{i}.rows", packer)
@@ -476,7 +478,7 @@ def read_manifest(
         if differ:
             flags = ", ".join("--" + k.replace("_", "-") for k in differ)
             raise CheckpointError(
-                f"--resume {run_dir!r}: {flags} differ from the checkpoint's; "
+                f"--resume {run_dir!r}: {flags} differ from the checkpoint's flags; "
                 "pass the flags the run was started with"
             )
     return manifest

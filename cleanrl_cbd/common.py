@@ -353,8 +353,12 @@ def first_episode_returns(
     finish early are ignored. The caller bounds the episode length (``TimeLimit``). Envs
     without the statistics wrapper get one for this call.
     """
-    if not isinstance(envs, gym.wrappers.vector.RecordEpisodeStatistics):
-        envs = gym.wrappers.vector.RecordEpisodeStatistics(envs)
+    layer: Any = envs
+    while not isinstance(layer, gym.wrappers.vector.RecordEpisodeStatistics):
+        if not isinstance(layer, gym.vector.VectorWrapper):
+            envs = gym.wrappers.vector.RecordEpisodeStatistics(envs)
+            break
+        layer = layer.env
     returns = np.full(envs.num_envs, np.nan)
     obs, _ = envs.reset(seed=seed)
     while np.isnan(returns).any():
@@ -718,7 +722,7 @@ def cli(main: Callable[[Any], Any], args_cls: type, script: str, validate: Calla
             if os.path.exists(os.path.join(args.resume, "DONE")):
                 raise ValueError(f"--resume {args.resume!r} has finished (DONE): nothing to resume")
         else:
-            check_output_dir(os.path.join(args.output_dir, args.run_name or "run"))
+            check_output_dir(args.output_dir)
         if args.checkpoint_every < 0:
             raise ValueError(f"--checkpoint-every must be >= 0, got {args.checkpoint_every}")
     except (ValueError, TypeError) as exc:

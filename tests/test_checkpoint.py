@@ -102,7 +102,6 @@ SAC += ["--checkpoint-every", "300", "--belief-warmup", "200", "--belief-refit-e
 SAC += ["--batch-size", "32", "--eval-episodes", "1", "--beta-start", "0.2", "--num-envs", "2"]
 
 
-@pytest.mark.slow
 def test_cbd_sac_hopper_killed_and_resumed_is_bit_identical(tmp_path: Path) -> None:
     straight, resumed = kill_resume_compare(tmp_path, "cbd_sac_continuous", SAC)
     assert_bit_identical(model_tensors(straight / "model.pt"), model_tensors(resumed / "model.pt"))
@@ -112,9 +111,9 @@ def test_cbd_sac_hopper_killed_and_resumed_is_bit_identical(tmp_path: Path) -> N
 PPO = ["--env-id", "ALE/Breakout-v5", "--num-envs", "2", "--num-steps", "32"]
 PPO += ["--total-timesteps", "384", "--checkpoint-every", "64", "--no-anneal-lr"]
 PPO += ["--warmup", "64", "--refit-every", "128", "--eval-episodes", "0", "--num-minibatches", "2"]
+PPO += ["--beta-start", "0.2", "--beta-final", "0.2"]  # nothing depends on the total budget
 
 
-@pytest.mark.slow
 def test_cbd_ppo_breakout_resumes_with_no_step_lost_or_doubled(tmp_path: Path) -> None:
     flags = [*PPO, "--output-dir", str(tmp_path), "--save-model"]
     killed = tmp_path / "killed"
@@ -205,7 +204,7 @@ def test_corrupt_manifest_version_script_and_config(tmp_path: Path) -> None:
     manifest = json.loads(manifest_path.read_text())
     with pytest.raises(CheckpointError, match="is a checkpoint of demo, not of cbd_dqn"):
         read_manifest(str(tmp_path), "cbd_dqn")
-    with pytest.raises(CheckpointError, match="--seed differ from the checkpoint's"):
+    with pytest.raises(CheckpointError, match="--seed differ from the checkpoint's flags"):
         read_manifest(str(tmp_path), "demo", {"seed": 2})
     read_manifest(str(tmp_path), "demo", {"seed": 1, "progress": False})  # harmless flag
     manifest_path.write_text(json.dumps({**manifest, "version": 99}))
@@ -256,3 +255,27 @@ def test_cartpole_env_state_restores_exactly() -> None:
         out_a, out_b = a.step(actions), b.step(actions)
         for x, y in zip(out_a[:4], out_b[:4], strict=True):
             assert np.array_equal(x, y)
+
+
+def test_benchmark_runner_resumes_a_partial_run_from_its_checkpoint(tmp_path: Path) -> None:
+    from types import SimpleNamespace
+
+    from benchmarks.run import Job, run_job
+
+    finish = "import sys, pathlib; pathlib.Path(sys.argv[-1], 'DONE').write_text(str(sys.argv))"
+    command = (sys.executable, "-c", finish, "--checkpoint-every", "10", "--resume-target")
+    partial = tmp_path / "partial"
+    partial.mkdir()
+    (partial / checkpoint.MANIFEST).write_text("{}")
+    (partial / "metrics.jsonl").write_text('{"step": 10}\n')
+    job = Job(SimpleNamespace(rel_dir="partial"), str(partial), command)  # type: ignore[arg-type]
+    assert run_job(job)["status"] == "ok"
+    assert f"'--resume', '{partial}'" in (partial / "DONE").read_text()
+    assert (partial / "metrics.jsonl").exists()  # kept: the resumed run truncates it itself
+    fresh = tmp_path / "fresh"
+    fresh.mkdir()
+    (fresh / "metrics.jsonl").write_text('{"step": 10}\n')
+    job = Job(SimpleNamespace(rel_dir="fresh"), str(fresh), (*command, str(fresh)))  # type: ignore[arg-type]
+    assert run_job(job)["status"] == "ok"
+    assert "--resume'" not in (fresh / "DONE").read_text()
+    assert not (fresh / "metrics.jsonl").exists()  # no checkpoint: started again from scratch
