@@ -11,6 +11,8 @@ Example:
     python -m benchmarks.run --suite classic --jobs 2            # local process pool
     python -m benchmarks.run --suite classic --dry-run           # print the commands only
     python -m benchmarks.run --suite classic --backend ray       # pip install "cbd-rl[ray]"
+    python -m benchmarks.run --suite classic --backend ray --ray-address auto \\
+        --storage-path s3://bucket/sweeps                        # a cluster (ray_backend.py)
 """
 
 from __future__ import annotations
@@ -121,25 +123,12 @@ def run_local(jobs: list[Job], n_jobs: int) -> list[dict[str, Any]]:
     return results
 
 
-def run_ray(jobs: list[Job], address: str | None) -> list[dict[str, Any]]:
-    """One Ray task per job (1 CPU each); the runs directory must be shared by all nodes."""
-    try:
-        import ray
-    except ImportError as exc:
-        raise SystemExit(
-            "--backend ray needs Ray: pip install 'cbd-rl[ray]' (or use the default local pool)"
-        ) from exc
-    ray.init(address=address)
-    remote = ray.remote(num_cpus=1)(run_job)
-    refs = [remote.remote(job) for job in jobs]
-    results = []
-    for i, result in enumerate(ray.get(refs), 1):
-        results.append(result)
-        print(
-            f"[{i}/{len(jobs)}] {result['status']:>10} {result['seconds']:>7.1f}s {result['run']}",
-            flush=True,
-        )
-    return results
+def run_ray(jobs: list[Job], runs_dir: str, options: Any) -> list[dict[str, Any]]:
+    """Each job a Ray Tune trial; the run folders come back through Tune's storage
+    (:mod:`benchmarks.ray_backend`)."""
+    from benchmarks import ray_backend
+
+    return ray_backend.run_suite(jobs, runs_dir, options)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -148,7 +137,6 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--runs-dir", default="benchmarks/runs", help="root of the run dirs")
     parser.add_argument("--jobs", type=int, default=2, help="parallel runs (local backend)")
     parser.add_argument("--backend", choices=("local", "ray"), default="local")
-    parser.add_argument("--ray-address", default=None, help="ray.init(address=...)")
     parser.add_argument("--env", action="append", default=[], help="only this env id")
     parser.add_argument("--variant", action="append", default=[], help="only this variant")
     parser.add_argument("--seed", action="append", type=int, default=[], help="only this seed")
@@ -168,6 +156,9 @@ def main(argv: list[str] | None = None) -> int:
         help="accept tuned configurations from studies that did not follow PROTOCOL.md (smoke "
         "tests only; never for reported runs)",
     )
+    from benchmarks import ray_backend  # no Ray import until --backend ray runs
+
+    ray_backend.add_arguments(parser)
     args = parser.parse_args(argv)
     if args.jobs < 1:
         parser.error("--jobs must be >= 1")
@@ -195,7 +186,9 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     start = time.time()
     if args.backend == "ray":
-        results = run_ray(todo, args.ray_address)
+        if args.resume_sweep:
+            todo = jobs  # the sweep knows its runs; those it finished are not run again
+        results = run_ray(todo, args.runs_dir, ray_backend.options_from(args))
     else:
         results = run_local(todo, args.jobs)
     failed = [r for r in results if r["status"] not in ("ok", "skipped")]

@@ -17,6 +17,7 @@ Example:
     python -m benchmarks.tune --env CartPole-v1 --variant CBDQ              # 16 trials
     python -m benchmarks.tune --env Hopper-v5 --variant SAC --jobs 2        # seeds in parallel
     python -m benchmarks.tune --export                                      # every study
+    python -m benchmarks.tune --env CartPole-v1 --variant CBDQ --backend ray --ray-address auto
 """
 
 from __future__ import annotations
@@ -325,17 +326,25 @@ def counted(trials: list[Any]) -> list[Any]:
     return [t for t in trials if t.state in done and not t.user_attrs.get("interrupted")]
 
 
-def open_study(settings: StudySettings, storage: str) -> Any:
+def sampler_for(settings: StudySettings, storage: str) -> Any:
+    """The study's TPE sampler, seeded with SAMPLER_SEED + the number of trials it has."""
+    import optuna
+
+    existing = len(_trials_of(storage, study_name(settings.env_id, settings.variant)))
+    return optuna.samplers.TPESampler(
+        seed=SAMPLER_SEED + existing, n_startup_trials=settings.startup_trials
+    )
+
+
+def open_study(settings: StudySettings, storage: str, requeue: bool = True) -> Any:
     """Create or resume the study; refuse to resume one started with other settings. Trials
-    left running by an interrupted session are marked failed (not counted) and re-queued."""
+    left running by an interrupted session are marked failed (not counted) and re-queued
+    (unless ``requeue`` is false: a restored Ray Tune sweep finishes them itself)."""
     import optuna
 
     _ensure_sqlite_dir(storage)
     name = study_name(settings.env_id, settings.variant)
-    existing = len(_trials_of(storage, name))
-    sampler = optuna.samplers.TPESampler(
-        seed=SAMPLER_SEED + existing, n_startup_trials=settings.startup_trials
-    )
+    sampler = sampler_for(settings, storage)
     study = optuna.create_study(
         study_name=name,
         storage=storage,
@@ -353,7 +362,7 @@ def open_study(settings: StudySettings, storage: str) -> Any:
             f"study {name!r} in {storage} was started with {stored}, not {wanted}: a study "
             "keeps one budget and one set of seeds (use another --storage for other settings)"
         )
-    for trial in study.get_trials(deepcopy=False):
+    for trial in study.get_trials(deepcopy=False) if requeue else ():
         if trial.state == optuna.trial.TrialState.RUNNING:
             study._storage.set_trial_user_attr(trial._trial_id, "interrupted", True)
             study._storage.set_trial_state_values(trial._trial_id, optuna.trial.TrialState.FAIL)
@@ -527,6 +536,15 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--eval-episodes", type=int, default=0, help="override eval episodes")
     parser.add_argument("--export", action="store_true", help="write the best configurations")
     parser.add_argument("--out-dir", default=TUNED_DIR, help="where --export writes")
+    parser.add_argument(
+        "--backend",
+        choices=("local", "ray"),
+        default="local",
+        help="ray: the study on Ray Tune, Optuna as its search algorithm (benchmarks.ray_backend)",
+    )
+    from benchmarks import ray_backend  # no Ray import until --backend ray runs
+
+    ray_backend.add_arguments(parser)
     args = parser.parse_args(argv)
     if args.export:
         names = (study_name(args.env, args.variant),) if args.env and args.variant else ()
@@ -543,7 +561,13 @@ def main(argv: list[str] | None = None) -> int:
     if settings.total_timesteps < 5 * settings.eval_every:
         parser.error("an AUC needs at least 5 evaluations: --eval-every <= budget / 5")
     trials = args.trials or PLANS[settings.suite].trials
-    study = tune(settings, trials, args.storage, args.runs_dir, args.jobs)
+    if args.backend == "ray":
+        options = ray_backend.options_from(args)
+        study = ray_backend.tune_study(
+            settings, trials, args.storage, args.runs_dir, args.jobs, options
+        )
+    else:
+        study = tune(settings, trials, args.storage, args.runs_dir, args.jobs)
     print(
         f"{study.study_name}: {len(counted(study.trials))} trials, best {study.best_value:.2f} "
         f"(trial {study.best_trial.number})"
