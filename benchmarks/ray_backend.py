@@ -254,6 +254,29 @@ def _watch(work: Callable[[], T], folder: str, poll_s: float, metrics: dict[str,
     return box["value"]
 
 
+def _work_dir() -> str:
+    """A fresh folder on this node for the trial's runs: ``$CBD_RAY_WORK_DIR`` (default: the
+    temp dir) ``/cbd-ray-trials/<experiment>/<trial id>``, outside the trial folder that Tune
+    syncs, deleted once the storage has the runs."""
+    from ray import tune
+
+    context = tune.get_context()
+    base = os.environ.get("CBD_RAY_WORK_DIR") or tempfile.gettempdir()
+    work = os.path.join(
+        base, "cbd-ray-trials", context.get_experiment_name(), context.get_trial_id()
+    )
+    shutil.rmtree(work, ignore_errors=True)  # a previous attempt's, on this node
+    os.makedirs(work)
+    return work
+
+
+def _node_id() -> str:
+    """The Ray node this trial runs on."""
+    import ray
+
+    return ray.get_runtime_context().get_node_id()
+
+
 def _restore(into: str) -> bool:
     """Put the trial's latest checkpoint (if any) into ``into``; True when there was one."""
     from ray import tune
@@ -278,11 +301,10 @@ def _final_metrics(job: Job) -> dict[str, float]:
 def run_trainable(config: dict[str, Any]) -> None:
     """One run of a suite as a Tune trial (``config["job"]``: a :class:`~benchmarks.run.Job`
     planned on the driver). Raises when the script fails, so Tune retries it."""
-    from ray import tune
 
     root = code_root()
     _use_code(root)
-    work = os.path.join(tune.get_context().get_trial_dir(), "cbd-run")
+    work = _work_dir()
     job = localize(config["job"], work)
     restored = _restore(job.run_dir)
     poll_s = float(config.get("poll_s", 5.0))
@@ -301,7 +323,7 @@ def run_trainable(config: dict[str, Any]) -> None:
         "seconds": status["seconds"],
         "restored": restored,
         "resumed": bool(status.get("resumed")),
-        "node": os.uname().nodename,
+        "node": _node_id(),
         "finished_at": time.time(),
     }
     _upload(job.run_dir, metrics)
@@ -325,7 +347,6 @@ def tune_trainable(config: dict[str, Any], settings: dict[str, Any], n_jobs: int
     :func:`benchmarks.tune.run_trial` and scored by its mean AUC (``auc``; NaN when a seed
     failed, which fails the trial as in the local tuner)."""
     import optuna
-    from ray import tune
 
     from benchmarks.suites import get_suite
     from benchmarks.tune import StudySettings, TrialConfig, run_trial, suggest
@@ -334,7 +355,7 @@ def tune_trainable(config: dict[str, Any], settings: dict[str, Any], n_jobs: int
     params = {k: v for k, v in config.items() if k not in ("number", "poll_s")}
     number = int(config["number"])
     flags = suggest(optuna.trial.FixedTrial(params, number), study.variant)
-    work = os.path.join(tune.get_context().get_trial_dir(), "cbd-trial")
+    work = _work_dir()
     trial = TrialConfig(
         get_suite(study.suite).variant(study.variant),
         study.env_id,
@@ -368,7 +389,7 @@ def tune_trainable(config: dict[str, Any], settings: dict[str, Any], n_jobs: int
         "failed_seeds_json": json.dumps(result.failed),
         "wall_seconds": round(time.time() - start, 1),
         "restored": restored,
-        "node": os.uname().nodename,
+        "node": _node_id(),
         "finished_at": time.time(),
     }
     _upload(folder, metrics)
@@ -460,8 +481,10 @@ def _gatherer(dest_of: Callable[[dict[str, Any]], str]) -> Any:
         def gather(self, trial_id: str, config: dict[str, Any], checkpoint: Any) -> None:
             if checkpoint is None or trial_id in self.gathered:
                 return
-            _copy_checkpoint(checkpoint, dest_of(config))
+            dest = dest_of(config)
+            _copy_checkpoint(checkpoint, dest)
             self.gathered.add(trial_id)
+            print(f"gathered {trial_id} -> {dest}", flush=True)
 
         def on_trial_complete(self, iteration: int, trials: list, trial: Any, **info: Any):
             self.gather(trial.trial_id, trial.config, trial.checkpoint)
@@ -481,7 +504,7 @@ def _run_config(options: SweepOptions, name: str, callbacks: list) -> Any:
         failure_config=tune.FailureConfig(max_failures=options.max_failures),
         checkpoint_config=tune.CheckpointConfig(num_to_keep=1),
         callbacks=callbacks,
-        verbose=1,
+        verbose=0,
     )
 
 
@@ -652,7 +675,7 @@ def tune_study(
                 mode="max",
                 sampler=sampler,
                 study_name=study.study_name,
-                storage=storage,
+                storage=optuna.storages.get_storage(storage),
             )
             return tune.Tuner(
                 trainable,
