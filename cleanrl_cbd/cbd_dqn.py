@@ -50,7 +50,7 @@ from cleanrl_cbd.common import parse_env_kwargs
 
 
 @dataclass
-class Args(common.RunArgs):
+class Args(common.RunArgs, common.AblationArgs):
     """CBDQ's flags, after the run flags of ``common.RunArgs`` (``--seed``, ``--threads``, ...)."""
 
     exp_name: str = "cbd_dqn"
@@ -329,7 +329,7 @@ def main(args: Args) -> dict[str, Any]:
         envs = CBDBeliefVectorWrapper(
             envs, beta=beta_schedule, n_categories=args.n_categories, warmup=args.cbd_warmup,
             refit_every=args.cbd_refit_every, alpha0=args.cbd_alpha0, decay=args.cbd_decay,
-            featurizer="pixels" if pixels else "auto", seed=args.seed,
+            featurizer="pixels" if pixels else "auto", seed=args.seed, ablation=args.cbd_ablation,
         )  # fmt: skip
         store = envs.store
     eval_envs = make_vector_env(

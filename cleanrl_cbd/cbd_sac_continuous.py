@@ -35,7 +35,7 @@ from cleanrl_cbd.common import ContinuousReplayBuffer as ReplayBuffer
 
 
 @dataclass
-class Args(common.RunArgs):
+class Args(common.RunArgs, common.AblationArgs):
     """The flags of CBDSAC and SAC, after the run flags of ``common.RunArgs`` (``--seed``,
     ``--cuda``, ``--threads``, ``--track``, ``--capture-video``, ``--save-model``, ...)."""
 
@@ -274,6 +274,7 @@ def main(args: Args) -> dict[str, Any]:
             decay=args.belief_forgetting,
             seed=args.seed,
             var_floor=args.belief_var_floor,
+            ablation=args.cbd_ablation,
         )
         # The wrapper credits each executed (obs, action) pair to the store and categorises the
         # new observations; β is applied here in the actor, not by the wrapper.

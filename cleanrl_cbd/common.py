@@ -17,7 +17,7 @@ import sys
 import time
 from collections.abc import Callable, Iterable, Mapping
 from dataclasses import asdict, dataclass, is_dataclass
-from typing import Any
+from typing import Any, Literal
 
 import gymnasium as gym
 import numpy as np
@@ -62,6 +62,15 @@ class RunArgs:
     """env steps between checkpoints into `<run>/checkpoints` (0: none); see `--resume`"""
     resume: str | None = None
     """a run folder to continue from its last checkpoint (pass the flags it was started with)"""
+
+
+@dataclass
+class AblationArgs:
+    """The ablations of the fair trial (benchmarks/PROTOCOL.md), for scripts with a store."""
+
+    cbd_ablation: Literal["none", "uniform-prior", "shuffled-categories"] = "none"
+    """ablation of CBD: uniform-prior hands out uniform priors; shuffled-categories gives each
+    observation a random category (one category: --n-categories 1); passed to BeliefStore"""
 
 
 def flag(name: str) -> str:
