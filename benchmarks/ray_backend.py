@@ -14,8 +14,8 @@ the storage into the runs root, in the local backend's layout (``<suite>/<env>/<
 for a suite, ``<env>/<variant>/trial<n>/seed<k>`` for a study), as soon as the trial ends.
 
 * A failed trial is retried (``--max-failures``) from its latest checkpoint: finished seeds are
-  kept, a run with a script checkpoint is continued with ``--resume`` where the script has it,
-  any other unfinished run starts again.
+  kept, a run with a script checkpoint is continued with ``--resume``
+  (:func:`benchmarks.run.run_job`), any other unfinished run starts again.
 * A killed sweep continues with ``--resume-sweep`` (``Tuner.restore``): finished trials are not
   run again. Without it, a sweep whose name is taken gets the next free name (``<name>-2``, ...).
 * The code travels with the job (Ray's ``runtime_env`` ``working_dir``, the repository without
@@ -38,9 +38,7 @@ import functools
 import json
 import math
 import os
-import re
 import shutil
-import subprocess
 import sys
 import tempfile
 import threading
@@ -102,21 +100,6 @@ def code_root() -> str:
     return os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 
-@functools.cache
-def supports_resume(script_path: str) -> bool:
-    """Whether a script continues a run folder with ``--resume <folder>`` (it reads
-    ``args.resume``)."""
-    try:
-        with open(script_path, encoding="utf-8") as fh:
-            return re.search(r"\bargs\.resume\b", fh.read()) is not None
-    except OSError:
-        return False
-
-
-def _script_path(job: Job, cwd: str) -> str:
-    return os.path.join(cwd, job.run.variant.script)
-
-
 def localize(job: Job, parent: str, python: str = sys.executable) -> Job:
     """The job with its run folder in ``parent`` and this node's Python interpreter."""
     command = list(job.command)
@@ -124,31 +107,6 @@ def localize(job: Job, parent: str, python: str = sys.executable) -> Job:
     command[command.index("--output-dir") + 1] = parent
     run_dir = os.path.join(parent, os.path.basename(job.run_dir))
     return replace(job, run_dir=run_dir, command=tuple(command))
-
-
-def run_script(job: Job, cwd: str) -> dict[str, Any]:
-    """Run one job: continue its run folder with ``--resume`` when the folder has a script
-    checkpoint and the script can resume; otherwise as :func:`benchmarks.run.run_job` does
-    (skip a finished run, restart a partial one)."""
-    manifest = os.path.join(job.run_dir, MANIFEST)
-    if is_done(job.run_dir) or not os.path.exists(manifest):
-        return run_job(job, cwd)
-    if not supports_resume(_script_path(job, cwd)):
-        return run_job(job, cwd)
-    command = [*job.command, "--resume", job.run_dir]
-    env = dict(os.environ, OMP_NUM_THREADS="1", MKL_NUM_THREADS="1")
-    start = time.time()
-    with open(os.path.join(job.run_dir, "stdout.log"), "a", encoding="utf-8") as log:
-        log.write(f"\n--- resumed from {manifest} ---\n")
-        log.flush()
-        proc = subprocess.run(command, cwd=cwd, stdout=log, stderr=subprocess.STDOUT, env=env)
-    ok = proc.returncode == 0 and is_done(job.run_dir)
-    return {
-        "run": job.run.rel_dir,
-        "status": "ok" if ok else f"failed ({proc.returncode})",
-        "seconds": round(time.time() - start, 1),
-        "resumed": True,
-    }
 
 
 def add_arguments(parser: Any) -> None:
@@ -176,6 +134,12 @@ def add_arguments(parser: Any) -> None:
     )
     group.add_argument("--ray-num-cpus", type=int, default=None, help="CPUs of a local Ray")
     group.add_argument(
+        "--ray-poll-s",
+        type=float,
+        default=5.0,
+        help="seconds between a trial's looks for new script checkpoints to upload",
+    )
+    group.add_argument(
         "--no-ship-code",
         action="store_true",
         help="do not send the code with the job (every node has this checkout at this path)",
@@ -193,6 +157,7 @@ def options_from(args: Any) -> SweepOptions:
         concurrency=args.ray_concurrency,
         ship_code=not args.no_ship_code,
         num_cpus=args.ray_num_cpus,
+        poll_s=args.ray_poll_s,
     )
 
 
@@ -256,16 +221,15 @@ def _watch(work: Callable[[], T], folder: str, poll_s: float, metrics: dict[str,
 
 def _work_dir() -> str:
     """A fresh folder on this node for the trial's runs: ``$CBD_RAY_WORK_DIR`` (default: the
-    temp dir) ``/cbd-ray-trials/<experiment>/<trial id>``, outside the trial folder that Tune
+    temp dir) ``/cbd-ray-trials/<experiment>/<trial id>-<pid>``, outside the trial folder that Tune
     syncs, deleted once the storage has the runs."""
     from ray import tune
 
     context = tune.get_context()
     base = os.environ.get("CBD_RAY_WORK_DIR") or tempfile.gettempdir()
-    work = os.path.join(
-        base, "cbd-ray-trials", context.get_experiment_name(), context.get_trial_id()
-    )
-    shutil.rmtree(work, ignore_errors=True)  # a previous attempt's, on this node
+    attempt = f"{context.get_trial_id()}-{os.getpid()}"  # an orphan of a killed attempt
+    work = os.path.join(base, "cbd-ray-trials", context.get_experiment_name(), attempt)
+    shutil.rmtree(work, ignore_errors=True)
     os.makedirs(work)
     return work
 
@@ -312,8 +276,10 @@ def run_trainable(config: dict[str, Any]) -> None:
     if is_done(job.run_dir):
         status: dict[str, Any] = {"status": "ok", "seconds": 0.0}
     else:
+        resumed = os.path.exists(os.path.join(job.run_dir, MANIFEST))  # run_job resumes it
         os.makedirs(job.run_dir, exist_ok=True)
-        status = _watch(lambda: run_script(job, root), job.run_dir, poll_s, base)
+        status = _watch(lambda: run_job(job, root), job.run_dir, poll_s, base)
+        status["resumed"] = resumed
     ok = status["status"] in ("ok", "skipped")
     metrics = {
         **base,
@@ -374,7 +340,7 @@ def tune_trainable(config: dict[str, Any], settings: dict[str, Any], n_jobs: int
     _use_code(root)
     start = time.time()
     result = _watch(
-        lambda: run_trial(trial, n_jobs, functools.partial(run_script, cwd=root)),
+        lambda: run_trial(trial, n_jobs, functools.partial(run_job, cwd=root)),
         folder,
         float(config.get("poll_s", 5.0)),
         {"auc": float("nan"), "number": number},
@@ -408,6 +374,8 @@ def connect(options: SweepOptions, excludes: tuple[str, ...] = ()) -> Any:
         runtime_env["excludes"] = [*CODE_EXCLUDES, *excludes]
     else:
         runtime_env["env_vars"] = {"PYTHONPATH": REPO_ROOT}
+    # One checkpoint kept per trial forces an experiment snapshot per upload; that is wanted.
+    os.environ.setdefault("TUNE_WARN_EXCESSIVE_EXPERIMENT_CHECKPOINT_SYNC_THRESHOLD_S", "0")
     kwargs: dict[str, Any] = {"runtime_env": runtime_env, "log_to_driver": False}
     if options.address is None and options.num_cpus:
         kwargs["num_cpus"] = options.num_cpus
