@@ -69,8 +69,9 @@ class AblationArgs:
     """The ablations of the fair trial (benchmarks/PROTOCOL.md), for scripts with a store."""
 
     cbd_ablation: Literal["none", "uniform-prior", "shuffled-categories"] = "none"
-    """ablation of CBD: uniform-prior hands out uniform priors; shuffled-categories gives each
-    observation a random category (one category: --n-categories 1); passed to BeliefStore"""
+    """ablation of CBD, passed to BeliefStore: uniform-prior hands out uniform priors;
+    shuffled-categories gives each observation a random category (for K = 1, set the number of
+    categories to 1)"""
 
 
 def flag(name: str) -> str:
