@@ -102,9 +102,19 @@ def ray_pids(*marks: str) -> list[int]:
                 cmdline = fh.read().decode(errors="replace")
         except OSError:
             continue
-        if any(mark in cmdline for mark in marks):
+        if any(mark in cmdline for mark in marks) or _holds(entry, marks):
             pids.append(int(entry))
     return pids
+
+
+def _holds(pid: str, marks: tuple[str, ...]) -> bool:
+    """Whether the process has a file open under one of ``marks`` (Ray renames its agents'
+    command lines, but they keep their logs in the node's temp dir open)."""
+    try:
+        targets = [os.readlink(f"/proc/{pid}/fd/{fd}") for fd in os.listdir(f"/proc/{pid}/fd")]
+    except OSError:
+        return False
+    return any(mark in target for target in targets for mark in marks)
 
 
 def end_processes(*marks: str) -> None:
