@@ -73,6 +73,7 @@ class FrequencyBelief:
         self.decay = _check_decay(decay)
         self.counts = np.zeros((self.n_categories, self.n_actions), dtype=np.float64)
         self._table: np.ndarray | None = None
+        self._rows: list[np.ndarray] | None = None
 
     def update(self, categories: np.ndarray, actions: np.ndarray) -> None:
         if self.decay != 1.0:
@@ -86,6 +87,7 @@ class FrequencyBelief:
                 self.counts.shape
             )
         self._table = None
+        self._rows = None
 
     def table(self) -> np.ndarray:
         """(K, A) float32 prior for every category (cached until the next update)."""
@@ -93,6 +95,13 @@ class FrequencyBelief:
             smoothed = self.counts + self.alpha0
             self._table = (smoothed / smoothed.sum(axis=1, keepdims=True)).astype(np.float32)
         return self._table
+
+    def table_rows(self) -> list[np.ndarray]:
+        """:meth:`table` as K (A,) row views (cached): a list lookup is cheaper than indexing
+        the table for the per-step prior of one category."""
+        if self._rows is None:
+            self._rows = list(self.table())
+        return self._rows
 
     def prior(self, categories: np.ndarray) -> np.ndarray:
         return self.table()[categories]
@@ -110,6 +119,7 @@ class FrequencyBelief:
             raise ValueError("belief counts must be finite and non-negative")
         self.counts = counts.copy()
         self._table = None
+        self._rows = None
 
 
 class GaussianBelief:
@@ -166,6 +176,7 @@ class GaussianBelief:
         self.sum_sq = np.zeros((k, d), dtype=np.float64)
         self._table: tuple[np.ndarray, np.ndarray] | None = None
         self._stacked: np.ndarray | None = None
+        self._rows: list[np.ndarray] | None = None
 
     def update(self, categories: np.ndarray, actions: np.ndarray) -> None:
         if self.decay != 1.0:
@@ -189,6 +200,7 @@ class GaussianBelief:
             self.sum_sq += onehot.T @ (a * a)
         self._table = None
         self._stacked = None
+        self._rows = None
 
     def within_variance(self) -> np.ndarray:
         """(K, D) s²_k: ``(ν₀·prior_var + M2_k) / (ν₀ + n_k)``, floored at ``var_floor``."""
@@ -226,6 +238,13 @@ class GaussianBelief:
             self._stacked = np.stack(self.table(), axis=1)
         return self._stacked
 
+    def table_rows(self) -> list[np.ndarray]:
+        """:meth:`stacked_table` as K (2, D) row views (cached), for the per-step prior of one
+        category (a list lookup is cheaper than indexing the table)."""
+        if self._rows is None:
+            self._rows = list(self.stacked_table())
+        return self._rows
+
     def prior(self, categories: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         mean, var = self.table()
         return mean[categories], var[categories]
@@ -248,3 +267,4 @@ class GaussianBelief:
         self.sum_sq = np.array(state["sum_sq"], dtype=np.float64)
         self._table = None
         self._stacked = None
+        self._rows = None

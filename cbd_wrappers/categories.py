@@ -247,7 +247,7 @@ class ConceptualCategories:
         self._ring_pos = 0
         self._ring_full = False
         self._since_refit = 0
-        self._scores: tuple[np.ndarray, np.ndarray] | None = None
+        self._scores: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
         self._scores_at = -1
         self._work_per_row = 0
         self._min_work = 0
@@ -275,17 +275,38 @@ class ConceptualCategories:
         z = self.featurizer.pre(obs)
         return z, self.assign_pre(z)
 
-    def assign_pre(self, z: np.ndarray) -> np.ndarray:
-        """The nearest-centroid search on featuriser inputs ``z``: (B,) int64, ``-1`` before the
-        first fit (raising ``ValueError`` for non-finite rows, see :meth:`encode`)."""
+    def assign_pre(self, z: np.ndarray) -> Any:
+        """The nearest-centroid search on featuriser inputs ``z``: (B, p) rows give (B,) int64
+        categories, ``-1`` before the first fit; one unbatched row (p,) gives its category as an
+        int, the number ``z[None]`` would get. Raises ``ValueError`` for non-finite rows (see
+        :meth:`encode`).
+
+        One row is the single-env wrappers' per-step call: the same product, sum and argmin on
+        a vector instead of a (1, p) batch. numpy computes both by the same matrix-vector
+        product, so the scores are equal bit for bit; the batch's 2-D bookkeeping is what a
+        vector saves, and at one row it costs more than the arithmetic.
+        """
         if self._scores_at != self.kmeans.n_fits:
             self._refresh_scores()
         fused = self._scores
+        one = z.ndim == 1
         if fused is None:
             if z.dtype.kind == "f" and not np.isfinite(z).all():
                 raise ValueError("observations contain NaN or inf")
-            return np.full(len(z), -1, dtype=np.int64)
-        w, c = fused  # c is (1, K): adding a row is much cheaper than broadcasting a vector
+            return -1 if one else np.full(len(z), -1, dtype=np.int64)
+        w, c_row, c_vec = fused  # adding a (1, K) row is much cheaper than broadcasting (K,)
+        if one:
+            if self._work_per_row < self._min_work_one_row:  # too small for BLAS to thread
+                scores = np.dot(z, w)
+            else:
+                with self.threads.limit():
+                    scores = np.dot(z, w)
+            scores += c_vec
+            k = int(scores.argmin())
+            # A non-finite row makes every score non-finite, the argmin's one too.
+            if not math.isfinite(scores[k]):
+                _raise_non_finite(z)
+            return k
         n = len(z)
         if n * self._work_per_row < (self._min_work if n > 1 else self._min_work_one_row):
             # too small for BLAS to thread
@@ -293,15 +314,13 @@ class ConceptualCategories:
         else:
             with self.threads.limit():
                 scores = np.dot(z, w)
-        scores += c
+        scores += c_row
         k = scores.argmin(axis=1)
         # Every score of a non-finite row is non-finite, so its argmin lands on a non-finite one;
         # for a single row that one score is all there is to check.
         worst = scores[0, k[0]] if n == 1 else (scores.min() if n else 0.0)
         if not math.isfinite(worst):
-            if z.dtype.kind == "f" and not np.isfinite(z).all():
-                raise ValueError("observations contain NaN or inf")
-            raise ValueError("observations are too large: their category scores overflow")
+            _raise_non_finite(z)
         return k
 
     def _refresh_scores(self) -> None:
@@ -310,7 +329,8 @@ class ConceptualCategories:
         self._scores = None
         if fitted:
             w, c = self.kmeans.fused(self.featurizer.linear())
-            self._scores = (w, np.ascontiguousarray(np.reshape(c, (1, -1))))
+            row = np.ascontiguousarray(np.reshape(c, (1, -1)))
+            self._scores = (w, row, row[0])  # c as a row for batches and as a vector for one
         self._scores_at = self.kmeans.n_fits
         self._work_per_row = 0 if self._scores is None else self._scores[0].size
         self._min_work = self.threads.min_work if self.threads.n_threads else 1 << 62
@@ -500,6 +520,13 @@ class ConceptualCategories:
         self._pending_payload = [] if payload is None else [np.asarray(payload)]
         self._ring = ring
         self._scores_at = -1
+
+
+def _raise_non_finite(z: np.ndarray) -> None:
+    """The error for rows whose category scores came out non-finite."""
+    if z.dtype.kind == "f" and not np.isfinite(z).all():
+        raise ValueError("observations contain NaN or inf")
+    raise ValueError("observations are too large: their category scores overflow")
 
 
 def _prefixed(state: dict[str, np.ndarray], prefix: str) -> dict[str, np.ndarray]:

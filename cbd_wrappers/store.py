@@ -186,6 +186,8 @@ class BeliefStore:
         )
         self._flat_input = isinstance(self.ccf.featurizer, RunningNormalizer)
         self._action_shape = tuple(action_space.shape or ())
+        # check_action compares small bounded Box actions as Python numbers.
+        self._quick_box = not self.discrete and self._squash and self._action_size <= 8
         self._action_start = int(getattr(action_space, "start", 0))
         self._n_choices = int(getattr(action_space, "n", 0))
         self._obs_shape = tuple(observation_space.shape or ())
@@ -203,6 +205,14 @@ class BeliefStore:
         elif isinstance(observation_space, spaces.MultiBinary):
             self._obs_range = (0, 2)
         self._plain_layout = not self._custom_featurizer and self._obs_range is None
+        # encode_one's shortcut: one vector observation goes to the k-means as it is (the
+        # shuffled ablation draws its categories in encode, so it takes the general way).
+        self._row_is_obs = (
+            self._plain_layout
+            and self._flat_input
+            and len(self._obs_shape) == 1
+            and not self._shuffled
+        )
         self.frozen = False
         self._torch_cache: dict[str, Any] = {}
         self._feeders: weakref.WeakSet[Any] = weakref.WeakSet()
@@ -284,9 +294,23 @@ class BeliefStore:
         """(B, *obs_shape) observations -> (B,) int64 categories. Changes nothing."""
         return np.maximum(self.encode(obs)[1], 0)
 
+    def encode_one(self, obs: Any) -> tuple[np.ndarray, int]:
+        """:meth:`encode` of one unbatched observation: ``(z[0], int(k[0]))`` of
+        ``encode(obs[None])``, with the same checks and the same numbers. The per-step call of
+        the single-env wrapper; ``z`` may be ``obs`` itself (copy it to keep it)."""
+        if (
+            self._row_is_obs
+            and type(obs) is np.ndarray
+            and obs.shape == self._obs_shape
+            and obs.dtype.kind == "f"
+        ):  # a vector observation is its normaliser's input row: categorised as it is
+            return obs, self.ccf.assign_pre(obs)
+        z, k = self.encode(np.asarray(obs)[None])
+        return z[0], int(k[0])
+
     def categorize_one(self, obs: Any) -> int:
         """The category of one unbatched observation: ``categorize(obs[None])[0]``."""
-        return int(self.categorize(np.asarray(obs)[None])[0])
+        return max(self.encode_one(obs)[1], 0)
 
     def observe(self, obs: Any, actions: Any) -> None:
         """Credit a batch of executed (observation, action) pairs to their categories."""
@@ -369,10 +393,10 @@ class BeliefStore:
             if isinstance(table, tuple):
                 return table[0][category].copy(), table[1][category].copy()
             return table[category].copy()
+        row = self.belief.table_rows()[category].copy()
         if self.discrete:
-            return self.belief.table()[category].copy()
+            return row
         # One copy of the stacked (mean, var) row, split into two views of that copy.
-        row = self.belief.stacked_table()[category].copy()
         return row[0], row[1]
 
     def prior_torch(self, categories: Any, device: str | torch.device = "cpu") -> Any:
@@ -516,18 +540,18 @@ class BeliefStore:
         The per-step check of the wrappers: small actions are compared as Python numbers, which
         costs a fraction of the numpy round trip.
         """
-        if self.discrete:
-            if type(action) is int or isinstance(action, np.integer):
-                if 0 <= int(action) - self._action_start < self._n_choices:
-                    return
-        elif self._squash and self._action_size <= 8:
-            a = np.asarray(action)
+        if self._quick_box:
+            a = action if type(action) is np.ndarray else np.asarray(action)
             if a.shape == self._action_shape and a.dtype.kind == "f":
                 values = a.tolist() if a.ndim == 1 else a.reshape(-1).tolist()
                 # NaN fails every comparison, so it falls through to the full check below.
                 if all(map(operator.le, self._low_tol, values)) and all(
                     map(operator.le, values, self._high_tol)
                 ):
+                    return
+        elif self.discrete:
+            if type(action) is int or isinstance(action, np.integer):
+                if 0 <= int(action) - self._action_start < self._n_choices:
                     return
         self.check_actions(np.asarray(action)[None], 1)
 

@@ -60,6 +60,15 @@ class _PairRows:
             self.z[start + rows] = z
             self.k[start + rows] = k
 
+    def observe_one(self, z: np.ndarray, k: int) -> None:
+        """:meth:`observe` for one env (``width == 1``): its row ``z`` (unbatched) and category."""
+        rows = self.z
+        if rows is None:
+            rows = self.z = np.empty((self.flush_every + 1, *z.shape), z.dtype)
+        n = self.n
+        rows[n] = z
+        self.k[n] = k
+
     def current_categories(self) -> np.ndarray:
         """(width,) int64 reported categories of the current observations (0 before a fit)."""
         return np.maximum(self.k[self.n : self.n + self.width], 0)
@@ -238,19 +247,16 @@ class CBDBeliefWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         if not store.frozen:
             rows.act_one(executed)  # completes the pair of the previous observation
             self.num_steps += 1
-        # _categorize(obs), written out: this is the per-step hot path.
-        z, k = store.encode(obs[None] if type(obs) is np.ndarray else np.asarray(obs)[None])
-        n = rows.n
-        rows.z[n] = z[0]  # type: ignore[index]  # allocated by reset()
-        category = int(k[0])
-        rows.k[n] = category
+        z, category = store.encode_one(obs)
+        rows.observe_one(z, category)
         if category < 0:  # not categorised yet: reported as 0
             category = 0
         self._category = category
+        beta = self._constant_beta
         info["cbd"] = {
             "category": category,
             "prior": store._prior_row(category),
-            "beta": self.beta,
+            "beta": self.beta_schedule(self.num_steps) if beta is None else beta,
             "action": executed,
             "blended": blended,
         }
@@ -258,9 +264,8 @@ class CBDBeliefWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
 
     def _categorize(self, obs: Any) -> int:
         """Validate and categorise ``obs`` once; its row waits in the batch for its action."""
-        z, k = self.store.encode(np.asarray(obs)[None])
-        self._rows.observe(z, k)
-        category = int(k[0])
+        z, category = self.store.encode_one(obs)
+        self._rows.observe_one(z, category)
         return category if category > 0 else 0
 
 
