@@ -1,21 +1,38 @@
 """Overhead of the CBD wrappers and of the batched store, as ratios measured in one run.
 
-    python benchmarks/overhead.py            # prints a Markdown report
-    python benchmarks/overhead.py --soak     # also a 10^6-observation memory soak
+    python benchmarks/overhead.py                    # prints a Markdown report
+    python benchmarks/overhead.py --soak             # also a 10^6-observation memory soak
+    python benchmarks/overhead.py --against 8272989  # same-process A/B of the single-env wrapper
 
 Each throughput figure is the median over ``--repeats`` alternating raw/wrapped trials, so both
 sides see the same machine noise. Random actions are drawn up front so that only env stepping and
 the wrapper are timed.
+
+``--against REV`` times the single-env ``CBDBeliefWrapper`` of this tree against the one of git
+revision ``REV`` in the same process: ``REV``'s ``cbd_wrappers`` is extracted with ``git archive``
+into a temporary folder as a renamed package, both are imported, and chunks of steps of the raw
+env, this wrapper and ``REV``'s alternate, on an instant dummy env and on HalfCheetah-v5. On a
+shared, noisy machine only such interleaved figures can show a difference of a few percent.
 """
 
 from __future__ import annotations
 
 import argparse
+import importlib
+import io
 import platform
+import re
 import subprocess
+import sys
+import tarfile
+import tempfile
 import time
 import tracemalloc
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from pathlib import Path
+from types import ModuleType
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
@@ -114,6 +131,142 @@ def soak(n_obs: int = 1_000_000, batch: int = 1_000) -> list[tuple[int, int, int
     return rows
 
 
+_REPO = Path(__file__).resolve().parent.parent
+
+
+class InstantEnv(gym.Env):
+    """An env that costs next to nothing a step, so that a wrapper's own cost stands out:
+    HalfCheetah-sized 17-dim float32 observations from a fixed table, 6-dim Box actions in
+    [-1, 1]; episodes never end."""
+
+    observation_space = gym.spaces.Box(-np.inf, np.inf, (17,), np.float32)
+    action_space = gym.spaces.Box(-1.0, 1.0, (6,), np.float32)
+
+    def __init__(self) -> None:
+        self._table = np.random.default_rng(0).normal(size=(256, 17)).astype(np.float32)
+        self._i = 0
+
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[np.ndarray, dict[str, Any]]:
+        super().reset(seed=seed)
+        self._i = 0
+        return self._table[0], {}
+
+    def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
+        self._i = (self._i + 1) % len(self._table)
+        return self._table[self._i], 0.0, False, False, {}
+
+
+@contextmanager
+def package_at(rev: str) -> Iterator[ModuleType]:
+    """``cbd_wrappers`` as it was at git revision ``rev``, imported under another name.
+
+    The package is extracted with ``git archive`` into a temporary folder, renamed, and its own
+    ``cbd_wrappers`` imports are rewritten to the new name, so both versions live side by side.
+    """
+    name = "cbd_wrappers_at_" + re.sub(r"\W", "_", rev)
+    archive = subprocess.run(
+        ["git", "archive", "--format=tar", rev, "cbd_wrappers"],
+        cwd=_REPO,
+        capture_output=True,
+        check=True,
+    ).stdout
+    with tempfile.TemporaryDirectory() as tmp:
+        with tarfile.open(fileobj=io.BytesIO(archive)) as tar:
+            # The "data" filter refuses odd members; Pythons older than 3.10.12 lack it.
+            tar.extractall(tmp, **({"filter": "data"} if hasattr(tarfile, "data_filter") else {}))
+        root = Path(tmp) / name
+        (Path(tmp) / "cbd_wrappers").rename(root)
+        for source in root.rglob("*.py"):
+            text = source.read_text(encoding="utf-8")
+            source.write_text(re.sub(r"\bcbd_wrappers\b", name, text), encoding="utf-8")
+        sys.path.insert(0, tmp)
+        try:
+            yield importlib.import_module(name)
+        finally:
+            sys.path.remove(tmp)
+            for module in [m for m in sys.modules if m == name or m.startswith(name + ".")]:
+                del sys.modules[module]
+
+
+def _run_steps(env: gym.Env, actions: list[Any]) -> float:
+    """Seconds to step ``env`` through ``actions``, resetting where an episode ends."""
+    start = time.perf_counter()
+    for a in actions:
+        _, _, term, trunc, _ = env.step(a)
+        if term or trunc:
+            env.reset()
+    return time.perf_counter() - start
+
+
+def wrapper_ab(
+    make_env: Callable[[], gym.Env],
+    wrappers: dict[str, Callable[..., gym.Env]],
+    chunks: int = 30,
+    steps: int = 2_000,
+    warmup_steps: int = 2_000,
+) -> tuple[tuple[float, float], dict[str, tuple[float, float]]]:
+    """The raw env's seconds a step and each wrapper's own cost a step (wrapped - raw), each as
+    ``(fastest chunk, median chunk)``, from ``chunks`` rounds of ``steps`` steps that alternate
+    the raw env and the wrappers (who goes first rotates), so all see the same machine noise.
+
+    Every wrapper gets its own env and a store of 16 categories, warm-up 1,000 and refit every
+    10,000, fitted by ``warmup_steps`` untimed steps first.
+    """
+    envs: dict[str, gym.Env] = {"raw": make_env()}
+    for label, wrapper in wrappers.items():
+        envs[label] = wrapper(make_env(), n_categories=16, warmup=1_000, refit_every=10_000, seed=0)
+    space = envs["raw"].action_space
+    space.seed(0)
+    actions = [space.sample() for _ in range(max(steps, warmup_steps))]
+    for env in envs.values():
+        env.reset(seed=0)
+        _run_steps(env, actions[:warmup_steps])
+    times: dict[str, list[float]] = {label: [] for label in envs}
+    order = list(envs)
+    for i in range(chunks):
+        shift = i % len(order)
+        for label in order[shift:] + order[:shift]:
+            times[label].append(_run_steps(envs[label], actions[:steps]) / steps)
+    for env in envs.values():
+        env.close()
+    raw = np.asarray(times.pop("raw"))
+    raw_fast, raw_median = float(raw.min()), float(np.median(raw))
+    costs = {
+        label: (min(t) - raw_fast, float(np.median(t)) - raw_median) for label, t in times.items()
+    }
+    return (raw_fast, raw_median), costs
+
+
+def against(rev: str, chunks: int, steps: int, envs: tuple[str, ...]) -> None:
+    """Print the same-process A/B of the single-env wrapper of this tree against ``rev``'s."""
+    makers: dict[str, Callable[[], gym.Env]] = {
+        "instant": InstantEnv,
+        "HalfCheetah-v5": lambda: gym.make("HalfCheetah-v5"),
+    }
+    with package_at(rev) as old:
+        print(f"## Same-process A/B: single-env `CBDBeliefWrapper`, this tree against {rev}\n")
+        print(
+            f"{chunks} interleaved chunks of {steps:,} steps each of the raw env and the two "
+            "wrappers; store of 16 categories, warm-up 1,000, refit every 10,000, fitted first. "
+            "Wrapper cost = wrapped - raw, a step: from the fastest chunks and the medians.\n"
+        )
+        print(f"| env | raw µs/step | this tree µs/step | {rev} µs/step | this ÷ {rev} |")
+        print("|---|---:|---:|---:|---:|")
+        for env_id in envs:
+            versions = {"this": CBDBeliefWrapper, rev: old.CBDBeliefWrapper}
+            raw, costs = wrapper_ab(makers[env_id], versions, chunks, steps)
+            (new_fast, new_median), (old_fast, old_median) = costs["this"], costs[rev]
+            print(
+                f"| {env_id} | {raw[0] * 1e6:.2f} / {raw[1] * 1e6:.2f} "
+                f"| {new_fast * 1e6:.2f} / {new_median * 1e6:.2f} "
+                f"| {old_fast * 1e6:.2f} / {old_median * 1e6:.2f} "
+                f"| {new_fast / old_fast:.2f} / {new_median / old_median:.2f} |"
+            )
+        print("\n(fastest chunk / median chunk)")
+
+
 def machine() -> str:
     try:
         lscpu = subprocess.run(["lscpu"], capture_output=True, text=True, check=False).stdout
@@ -128,11 +281,29 @@ def machine() -> str:
     return f"{model}, {os.cpu_count()} CPU cores, Python {platform.python_version()}"
 
 
-def main() -> None:
+def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--soak", action="store_true", help="also run the 10^6-observation soak")
-    args = parser.parse_args()
+    parser.add_argument(
+        "--against",
+        metavar="REV",
+        help="only time the single-env wrapper against git revision REV's, in one process",
+    )
+    parser.add_argument("--chunks", type=int, default=30, help="--against: interleaved chunks")
+    parser.add_argument("--chunk-steps", type=int, default=2_000, help="--against: steps a chunk")
+    parser.add_argument(
+        "--envs",
+        nargs="+",
+        default=["instant", "HalfCheetah-v5"],
+        choices=["instant", "HalfCheetah-v5"],
+        help="--against: the envs to time on",
+    )
+    args = parser.parse_args(argv)
+    if args.against:
+        print(f"Machine: {machine()}.\n")
+        against(args.against, args.chunks, args.chunk_steps, tuple(args.envs))
+        return
 
     print("# Overhead of cbd_wrappers\n")
     print(
