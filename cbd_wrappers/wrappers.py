@@ -247,8 +247,11 @@ class CBDBeliefWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         if not store.frozen:
             rows.act_one(executed)  # completes the pair of the previous observation
             self.num_steps += 1
+        # rows.observe_one(*store.encode_one(obs)), written out: this is the per-step hot path.
         z, category = store.encode_one(obs)
-        rows.observe_one(z, category)
+        n = rows.n
+        rows.z[n] = z  # type: ignore[index]  # allocated by reset()
+        rows.k[n] = category
         if category < 0:  # not categorised yet: reported as 0
             category = 0
         self._category = category
