@@ -68,9 +68,18 @@ _LOG_SQRT_2PI = 0.5 * math.log(2.0 * math.pi)
 Beta = float | torch.Tensor
 
 
-def _beta_column(beta: Beta, like: torch.Tensor) -> torch.Tensor:
-    """β as a tensor that broadcasts against (B, A): a scalar, or a (B,) tensor as (B, 1)."""
-    b = torch.as_tensor(beta, dtype=like.dtype, device=like.device)
+def _beta_column(beta: Beta, like: torch.Tensor) -> float | torch.Tensor:
+    """β as a Python number, or as a tensor that broadcasts against (B, A): a (B,) β as (B, 1).
+
+    A number stays a number: checking it costs no tensor ops, and the formulas below take it as
+    a scalar, which matters on paths that call them once per small batch.
+    """
+    if not isinstance(beta, torch.Tensor):
+        value = float(beta)
+        if not 0.0 <= value <= 1.0:
+            raise ValueError(f"beta must lie in [0, 1], got {beta}")
+        return value
+    b = beta.to(dtype=like.dtype, device=like.device)
     if b.ndim == 1:
         if like.ndim < 2 or b.shape[0] != like.shape[0]:
             raise ValueError(
@@ -81,24 +90,26 @@ def _beta_column(beta: Beta, like: torch.Tensor) -> torch.Tensor:
     elif b.ndim > 1:
         raise ValueError(f"beta must be a number or a (B,) tensor, got shape {tuple(b.shape)}")
     # A tensor β on an accelerator is not checked: reading it back would sync every call.
-    if (not isinstance(beta, torch.Tensor) or b.device.type == "cpu") and not bool(
-        ((b >= 0) & (b <= 1)).all()
-    ):
+    if b.device.type == "cpu" and not bool(((b >= 0) & (b <= 1)).all()):
         raise ValueError(f"beta must lie in [0, 1], got {beta}")
     return b
 
 
+def _log_or_minus_inf(x: float) -> float:
+    return math.log(x) if x > 0 else -math.inf
+
+
 def mixture_probs(pi: torch.Tensor, prior: torch.Tensor, beta: Beta) -> torch.Tensor:
     """Eq. 7 in probability space: b = (1 − β)π + βP_k, (B, A).
+
+    Written as ``torch.lerp``, one kernel that is exact at both ends (π at β = 0, P_k at β = 1).
 
     Example:
         >>> import torch
         >>> mixture_probs(torch.tensor([[1.0, 0.0]]), torch.tensor([[0.25, 0.75]]), 1.0).tolist()
         [[0.25, 0.75]]
     """
-    b = _beta_column(beta, pi)
-    prior = prior.to(pi.dtype)
-    return torch.where(b == 1, prior, (1 - b) * pi + b * prior)
+    return torch.lerp(pi, prior.to(pi.dtype), _beta_column(beta, pi))
 
 
 def mixture_log_probs(log_pi: torch.Tensor, log_prior: torch.Tensor, beta: Beta) -> torch.Tensor:
@@ -116,6 +127,9 @@ def mixture_log_probs(log_pi: torch.Tensor, log_prior: torch.Tensor, beta: Beta)
     """
     b = _beta_column(beta, log_pi)
     log_prior = log_prior.to(log_pi.dtype)
+    if isinstance(b, float):
+        log_keep, log_b = _log_or_minus_inf(1.0 - b), _log_or_minus_inf(b)
+        return torch.logaddexp(log_pi + log_keep, log_prior + log_b)
     return torch.logaddexp(log_pi + torch.log1p(-b), log_prior + torch.log(b))
 
 
@@ -201,16 +215,18 @@ def gaussian_preference(
         (1.0, 2.0)
     """
     b = _beta_column(beta, mean_pi)
+    if isinstance(b, float) and b == 0.0:
+        return mean_pi, log_std_pi.clamp_min(LOG_STD_FLOOR)
     prior_mean = prior_mean.detach().to(mean_pi.dtype)
     prior_var = prior_var.detach().to(mean_pi.dtype)
-    mean = torch.where(b == 1, prior_mean, mean_pi + b * (prior_mean - mean_pi))
+    mean = mean_pi + b * (prior_mean - mean_pi)
     # σ²_b/σ²_π; kept positive so that a zero belief variance at β = 1 cannot give log 0.
     ratio = (1 - b) + b * prior_var * torch.exp(-2 * log_std_pi)
-    log_std = torch.where(
-        b == 1,
-        0.5 * torch.log(prior_var.clamp_min(1e-30)),
-        log_std_pi + 0.5 * torch.log(ratio.clamp_min(1e-30)),
-    )
+    log_std = log_std_pi + 0.5 * torch.log(ratio.clamp_min(1e-30))
+    if not isinstance(b, float) or b == 1.0:  # β = 1 rows are the belief exactly
+        is_one = torch.as_tensor(b, device=mean_pi.device) == 1
+        mean = torch.where(is_one, prior_mean, mean)
+        log_std = torch.where(is_one, 0.5 * torch.log(prior_var.clamp_min(1e-30)), log_std)
     return mean, log_std.clamp_min(LOG_STD_FLOOR)
 
 

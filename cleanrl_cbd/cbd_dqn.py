@@ -107,8 +107,8 @@ class Args(common.RunArgs, common.AblationArgs):
     """Double DQN: the online network picks q(·|s'), the target network evaluates it"""
     dueling: bool = False
     """Dueling architecture: Q = V + A - mean(A)"""
-    log_every: int = 1
-    """training phases between `losses/*`, `charts/SPS` and `cbd/*` records"""
+    log_every: int = 100
+    """env steps between `losses/*`, `charts/SPS` and `cbd/*` records (at the next phase)"""
 
     # CBD arguments
     cbd: bool = True
@@ -358,7 +358,7 @@ def main(args: Args) -> dict[str, Any]:
     episodes = common.EpisodeLog(logger)
     progress = common.Progress(args.total_timesteps, args.progress)
     start_time, eval_time = time.time(), 0.0
-    global_step, n_gradient_steps, n_phases = 0, 0, 0
+    global_step, n_gradient_steps = 0, 0
     next_train = args.learning_starts
     next_eval = args.eval_every if args.eval_every > 0 else args.total_timesteps + 1
     last_eval = float("nan")
@@ -367,7 +367,7 @@ def main(args: Args) -> dict[str, Any]:
     obs, info = envs.reset(seed=args.seed)
     if args.resume:  # everything above was built as at the start; now the checkpoint's state
         v = ckpt.resume(live, envs, store)
-        global_step, n_gradient_steps, n_phases = v["global_step"], v["gradient_steps"], v["phases"]
+        global_step, n_gradient_steps = v["global_step"], v["gradient_steps"]
         next_train, next_eval, last_eval = v["next_train"], v["next_eval"], v["last_eval"]
         obs, info = v.get("__reset__") or (v["obs"], {"cbd": {"prior": v["prior"]}})
     while global_step < args.total_timesteps:
@@ -447,8 +447,8 @@ def main(args: Args) -> dict[str, Any]:
                     with torch.no_grad():
                         torch._foreach_lerp_(target_params, online_params, args.tau)
 
-            n_phases += 1
-            if n_phases % args.log_every == 0:  # .item() syncs and a JSON line: not every phase
+            # .item() syncs and a JSON line: at the phase after each multiple of log_every
+            if global_step % args.log_every < args.train_frequency:
                 sps = int(global_step / max(time.time() - start_time - eval_time, 1e-9))
                 record = {"losses/td_loss": loss.item(), "losses/q_values": old_val.mean().item()}
                 record |= {"charts/SPS": sps, "charts/epsilon": epsilon}
@@ -472,11 +472,11 @@ def main(args: Args) -> dict[str, Any]:
 
         if ckpt.due(global_step):
             prior = info["cbd"]["prior"] if store is not None else None
-            state = dict(global_step=global_step, gradient_steps=n_gradient_steps, phases=n_phases)
+            state = dict(global_step=global_step, gradient_steps=n_gradient_steps)
             state |= dict(next_train=next_train, next_eval=next_eval, last_eval=last_eval)
             ckpt.save(global_step, live | state | dict(obs=obs, prior=prior), envs, store)
-        postfix = {"ret": f"{episodes.recent_mean:.1f}", "eval": f"{last_eval:.1f}"}
-        progress.update(args.num_envs, **(postfix if global_step % 500 < args.num_envs else {}))
+        postfix = global_step % 500 < args.num_envs  # the bar's text: not every step
+        progress.update(args.num_envs, **(episodes.postfix(last_eval) if postfix else {}))
 
     sps = int(global_step / max(time.time() - start_time - eval_time, 1e-9))
     progress.close()

@@ -129,10 +129,17 @@ def parse_env_kwargs(text: str) -> dict[str, Any]:
 
 
 def seed_everything(seed: int, torch_deterministic: bool = True, threads: int = 0) -> None:
-    """Python's, numpy's global and torch's RNGs; cuDNN determinism; torch threads (0: keep)."""
+    """Python's, numpy's global and torch's RNGs; cuDNN determinism; torch threads (0: keep).
+
+    It also flushes denormal floats to zero on the CPU: Adam's first moments of dead ReLU units
+    decay into the denormal range (over half of a 256-256 Q-network's after 20k CartPole steps),
+    and arithmetic on denormals is many times slower, so the optimizer step slowed as training
+    went on. Values below 1.2e-38 change no update that matters.
+    """
     random.seed(seed)
     np.random.seed(seed)  # noqa: NPY002 (libraries that still draw from the global RNG)
     torch.manual_seed(seed)
+    torch.set_flush_denormal(True)
     torch.backends.cudnn.deterministic = torch_deterministic
     if threads > 0:
         torch.set_num_threads(threads)
@@ -350,7 +357,12 @@ class EpisodeLog:
 
     @property
     def recent_mean(self) -> float:
-        return float(np.mean(self.recent)) if self.recent else float("nan")
+        # Plain Python: numpy's call overhead on 20 numbers is most of a fast env's step.
+        return sum(self.recent) / len(self.recent) if self.recent else float("nan")
+
+    def postfix(self, last_eval: float) -> dict[str, str]:
+        """The progress bar's text: the recent training return and the last evaluation."""
+        return {"ret": f"{self.recent_mean:.1f}", "eval": f"{last_eval:.1f}"}
 
 
 def first_episode_returns(

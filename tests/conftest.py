@@ -16,6 +16,14 @@ def state_equal(a: dict[str, np.ndarray], b: dict[str, np.ndarray]) -> bool:
     return all(np.array_equal(np.asarray(a[k]), np.asarray(b[k])) for k in a)
 
 
+@pytest.fixture(autouse=True)
+def keep_denormals() -> None:
+    """Each test starts with torch's default arithmetic: the scripts' ``seed_everything`` turns
+    denormal flushing on for the whole process, and library tests must not depend on the order
+    in which they run after a script's."""
+    torch.set_flush_denormal(False)
+
+
 @pytest.fixture
 def rng() -> np.random.Generator:
     return np.random.default_rng(12345)

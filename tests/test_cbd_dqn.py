@@ -24,6 +24,7 @@ def tiny_args(tmp_path: Path, **overrides: Any) -> cbd_dqn.Args:
         learning_starts=200,
         train_frequency=50,
         gradient_steps=10,
+        log_every=50,  # a record every phase
         target_network_frequency=20,
         batch_size=32,
         buffer_size=1_000,

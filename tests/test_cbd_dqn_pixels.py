@@ -69,6 +69,7 @@ def tiny_args(tmp_path: Path, **overrides: Any) -> cbd_dqn.Args:
         num_envs=2,
         learning_starts=100,
         train_frequency=50,
+        log_every=50,  # a record every phase
         gradient_steps=4,
         target_network_frequency=4,
         batch_size=8,
