@@ -407,7 +407,7 @@ SUITES["fair-classic"] = Suite(
     variants=FAIR_DQN_VARIANTS,
     seeds=tuple(range(1000, 1010)),
     cbd="CBDQ",
-    common_args=("--eval-episodes", "10", "--save-model"),
+    common_args=("--threads", "1", "--eval-episodes", "10", "--save-model"),  # runs go 2 at once
     description="The fair trial on classic control (benchmarks/PROTOCOL.md): CBDQ against DQN, "
     "Double DQN and Expected SARSA, each tuned by its own Optuna study with the same number of "
     "trials on tuning seeds 100-102, and three ablations of CBDQ (one category, a uniform "
@@ -421,7 +421,7 @@ SUITES["fair-mujoco"] = Suite(
     variants=FAIR_SAC_VARIANTS,
     seeds=tuple(range(1000, 1005)),
     cbd="CBDSAC",
-    common_args=("--eval-episodes", "5", "--save-model"),
+    common_args=("--threads", "1", "--eval-episodes", "5", "--save-model"),  # runs go 2 at once
     description="The fair trial on MuJoCo (benchmarks/PROTOCOL.md): CBDSAC against SAC, each "
     "tuned by its own Optuna study with the same number of trials on tuning seeds 100-101, and "
     "CBDSAC with one category on CBDSAC's tuned configuration; report seeds 1000-1004.",

@@ -187,7 +187,10 @@ class TrialConfig:
         env = EnvSpec(
             self.env_id,
             self.total_timesteps,
-            ("--eval-every", str(self.eval_every), "--eval-episodes", str(self.eval_episodes)),
+            # One torch thread: trials run several seeds at once (and the studies' first trials
+            # ran at cbd_dqn's former default of 1).
+            ("--threads", "1", "--eval-every", str(self.eval_every))
+            + ("--eval-episodes", str(self.eval_episodes)),
         )
         parent = os.path.abspath(os.path.join(self.runs_dir, f"trial{self.number}"))
         jobs = []

@@ -57,8 +57,6 @@ class Args(common.RunArgs, common.AblationArgs):
     """the name of this experiment (part of the default run name)"""
     cuda: bool = False
     """if toggled, cuda is used when available (small MLPs are faster on CPU)"""
-    threads: int = 1
-    """torch intra-op threads (1 is fastest for these small networks)"""
 
     # Algorithm specific arguments
     env_id: str = "CartPole-v1"
@@ -161,12 +159,12 @@ def check_args(args: Args) -> None:
     """Reject bad settings with a message that names the flag."""
     common.require_positive(args, "total_timesteps", "num_envs", "buffer_size", "batch_size")
     common.require_positive(args, "train_frequency", "gradient_steps", "target_network_frequency")
-    common.require_positive(args, "n_categories", "eval_episodes", "threads", "top_k", "log_every")
+    common.require_positive(args, "n_categories", "eval_episodes", "top_k", "log_every")
     common.require_positive(args, "frame_stack")
     common.require_unit(args, "beta_start", "beta_final", "start_e", "end_e", "tau", "gamma")
     fractions = ("exploration_fraction", "beta_fraction", "temperature_fraction")
     common.require_unit(args, *fractions, open_left=True)
-    common.require_non_negative(args, "learning_starts", "eval_every")
+    common.require_non_negative(args, "learning_starts", "eval_every", "threads")
     if args.smoothing != "max" and not (args.temperature_start > 0 and args.temperature_final > 0):
         raise ValueError("--temperature-start and --temperature-final must be > 0")
     if args.smoothing == "clipped_max" and max(args.temperature_start, args.temperature_final) > 1:
