@@ -373,7 +373,8 @@ def main(args: Args) -> dict[str, Any]:
         frac_e = min(global_step / (args.exploration_fraction * args.total_timesteps), 1.0)
         epsilon = args.start_e + frac_e * (args.end_e - args.start_e)
         beta, temp = beta_schedule(global_step), temperature(global_step)
-        explore_mask, uniforms = rng.random(args.num_envs) < epsilon, rng.random(args.num_envs)
+        draws = rng.random(2 * args.num_envs)  # the same stream as two calls, in one
+        explore_mask, uniforms = draws[: args.num_envs] < epsilon, draws[args.num_envs :]
         if args.explore == "belief" and store is not None and beta > 0 and explore_mask.any():
             prior_now = torch.as_tensor(info["cbd"]["prior"])  # eq. 7 with π = Uniform
             explore_probs = mixture_probs(uniform_policy, prior_now, beta)

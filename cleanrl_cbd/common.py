@@ -560,6 +560,14 @@ def build_vector_env(
     return gym.vector.SyncVectorEnv(fns, autoreset_mode=mode)
 
 
+def ring_rows(pos: int, n: int, size: int) -> slice | np.ndarray:
+    """The rows ``pos, pos + 1, ...`` of ``n`` new entries in a ring of ``size``: a slice unless
+    they wrap (basic slicing is several times cheaper per step than an index array)."""
+    if pos + n <= size:
+        return slice(pos, pos + n)
+    return (pos + np.arange(n)) % size
+
+
 class DiscreteReplayBuffer:
     """Ring buffer of (obs, action index, reward, next_obs, terminated) for any number of envs.
 
@@ -594,7 +602,7 @@ class DiscreteReplayBuffer:
         rewards: np.ndarray,
         terminated: np.ndarray,
     ) -> None:
-        idx = (self.pos + np.arange(len(obs))) % self.size
+        idx = ring_rows(self.pos, len(obs), self.size)
         self.obs[idx], self.next_obs[idx], self.actions[idx] = obs, next_obs, actions
         self.rewards[idx], self.terminated[idx] = rewards, terminated
         self.full = self.full or self.pos + len(obs) >= self.size
@@ -652,7 +660,7 @@ class ContinuousReplayBuffer:
 
     def add(self, obs: Any, next_obs: Any, actions: Any, rewards: Any, terminations: Any) -> None:
         n = len(obs)
-        idx = (self.pos + np.arange(n)) % self.capacity
+        idx = ring_rows(self.pos, n, self.capacity)
         self.obs[idx], self.next_obs[idx] = obs, next_obs
         self.actions[idx] = np.asarray(actions).reshape(n, -1)
         self.rewards[idx], self.terminations[idx] = rewards, terminations
