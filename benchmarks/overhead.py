@@ -190,14 +190,66 @@ def package_at(rev: str) -> Iterator[ModuleType]:
                 del sys.modules[module]
 
 
-def _run_steps(env: gym.Env, actions: list[Any]) -> float:
-    """Seconds to step ``env`` through ``actions``, resetting where an episode ends."""
+def _run_steps(env: gym.Env | gym.vector.VectorEnv, actions: list[Any]) -> float:
+    """Seconds to step ``env`` through ``actions``, resetting where an episode ends (a vector
+    env resets its envs itself)."""
     start = time.perf_counter()
+    if isinstance(env, gym.vector.VectorEnv):
+        for a in actions:
+            env.step(a)
+        return time.perf_counter() - start
     for a in actions:
         _, _, term, trunc, _ = env.step(a)
         if term or trunc:
             env.reset()
     return time.perf_counter() - start
+
+
+def store_ab(old: ModuleType, chunks: int, calls: int = 200) -> dict[str, dict[str, float]]:
+    """Median µs a call of ``categorize`` on a (256, 348) float32 batch (Humanoid-sized) and of
+    ``prior_torch`` on its categories, for this tree's store and ``old``'s, in alternating
+    chunks of ``calls`` calls (who goes first rotates). Both stores see the same data and must
+    give the same answers."""
+    rng = np.random.default_rng(0)
+    obs = rng.normal(size=(2_000, 348)).astype(np.float32)
+    acts = rng.uniform(-0.4, 0.4, size=(2_000, 17)).astype(np.float32)
+    batch = rng.normal(size=(256, 348)).astype(np.float32)
+    stores = {}
+    for label, cls in (("this", BeliefStore), ("old", old.BeliefStore)):
+        store = cls(
+            gym.spaces.Box(-np.inf, np.inf, (348,)),
+            gym.spaces.Box(-0.4, 0.4, (17,)),
+            n_categories=16,
+            warmup=1_000,
+            refit_every=10_000,
+            seed=0,
+        )
+        store.observe(obs, acts)
+        stores[label] = store
+    k = stores["this"].categorize(batch)
+    np.testing.assert_array_equal(k, stores["old"].categorize(batch))
+    for a, b in zip(stores["this"].prior_torch(k), stores["old"].prior_torch(k), strict=True):
+        assert bool((a == b).all())
+    times: dict[str, dict[str, list[float]]] = {
+        what: {label: [] for label in stores} for what in ("categorize", "prior_torch")
+    }
+    order = list(stores)
+    for i in range(chunks):
+        for label in order[i % 2 :] + order[: i % 2]:
+            store = stores[label]
+            start = time.perf_counter()
+            for _ in range(calls):
+                store.categorize(batch)
+            mid = time.perf_counter()
+            for _ in range(calls):
+                store.prior_torch(k, "cpu")
+            end = time.perf_counter()
+            times["categorize"][label].append((mid - start) / calls)
+            times["prior_torch"][label].append((end - mid) / calls)
+    return {
+        what: {label: float(np.median(t)) * 1e6 for label, t in by_label.items()}
+        for what, by_label in times.items()
+    }
 
 
 def wrapper_ab(
@@ -245,7 +297,36 @@ def against(rev: str, chunks: int, steps: int, envs: tuple[str, ...]) -> None:
         "instant": InstantEnv,
         "HalfCheetah-v5": lambda: gym.make("HalfCheetah-v5"),
     }
+    vector_makers: dict[str, Callable[[], gym.vector.VectorEnv]] = {
+        "CartPole-v1-vec1": lambda: gym.vector.SyncVectorEnv([lambda: gym.make("CartPole-v1")]),
+    }
     with package_at(rev) as old:
+        if "store" in envs:
+            print(f"## Same-process A/B: `BeliefStore` batch lookups, this tree against {rev}\n")
+            print(f"{chunks} interleaved chunks of 200 calls each; median µs a call.\n")
+            print(f"| call | this tree µs | {rev} µs | this ÷ {rev} |")
+            print("|---|---:|---:|---:|")
+            for what, by_label in store_ab(old, chunks).items():
+                new_us, old_us = by_label["this"], by_label["old"]
+                print(f"| {what} | {new_us:.1f} | {old_us:.1f} | {new_us / old_us:.2f} |")
+            print()
+        for env_id in [e for e in envs if e in vector_makers]:
+            print(f"## Same-process A/B: `CBDBeliefVectorWrapper`, one env, against {rev}\n")
+            versions = {"this": CBDBeliefVectorWrapper, rev: old.CBDBeliefVectorWrapper}
+            raw, costs = wrapper_ab(vector_makers[env_id], versions, chunks, steps)
+            (new_fast, new_median), (old_fast, old_median) = costs["this"], costs[rev]
+            print(f"| env | raw µs/step | this tree µs/step | {rev} µs/step | this ÷ {rev} |")
+            print("|---|---:|---:|---:|---:|")
+            print(
+                f"| {env_id} | {raw[0] * 1e6:.2f} / {raw[1] * 1e6:.2f} "
+                f"| {new_fast * 1e6:.2f} / {new_median * 1e6:.2f} "
+                f"| {old_fast * 1e6:.2f} / {old_median * 1e6:.2f} "
+                f"| {new_fast / old_fast:.2f} / {new_median / old_median:.2f} |"
+            )
+            print("\n(fastest chunk / median chunk)\n")
+        envs = tuple(e for e in envs if e in makers)
+        if not envs:
+            return
         print(f"## Same-process A/B: single-env `CBDBeliefWrapper`, this tree against {rev}\n")
         print(
             f"{chunks} interleaved chunks of {steps:,} steps each of the raw env and the two "
@@ -296,8 +377,9 @@ def main(argv: list[str] | None = None) -> None:
         "--envs",
         nargs="+",
         default=["instant", "HalfCheetah-v5"],
-        choices=["instant", "HalfCheetah-v5"],
-        help="--against: the envs to time on",
+        choices=["instant", "HalfCheetah-v5", "CartPole-v1-vec1", "store"],
+        help="--against: the envs to time on (CartPole-v1-vec1: the vector wrapper over a "
+        "SyncVectorEnv of one; store: batch categorize and prior_torch)",
     )
     args = parser.parse_args(argv)
     if args.against:

@@ -36,6 +36,8 @@ _READABLE_VERSIONS = (1, 2)
 _SQUASH_EPS = 1e-6
 # The ablations of the fair trial (benchmarks/PROTOCOL.md); "none" is CBD itself.
 ABLATIONS = ("none", "uniform_prior", "shuffled_categories")
+# Index tensors that Tensor.index_select takes (an unsigned numpy batch becomes another dtype).
+_INDEX_DTYPES = (torch.int64, torch.int32)
 
 
 class BeliefStore:
@@ -292,7 +294,9 @@ class BeliefStore:
 
     def categorize(self, obs: Any) -> np.ndarray:
         """(B, *obs_shape) observations -> (B,) int64 categories. Changes nothing."""
-        return np.maximum(self.encode(obs)[1], 0)
+        k = self.encode(obs)[1]
+        # Only rows categorised before the first fit are -1; after it k is final (and fresh).
+        return k if self.ccf.kmeans.centroids is not None else np.maximum(k, 0)
 
     def encode_one(self, obs: Any) -> tuple[np.ndarray, int]:
         """:meth:`encode` of one unbatched observation: ``(z[0], int(k[0]))`` of
@@ -375,7 +379,11 @@ class BeliefStore:
 
     def prior(self, categories: Any) -> Any:
         """Belief for each category: (B, A) probabilities, or ``(mean, var)`` each (B, D)."""
-        k = self._check_categories(categories)
+        return self._prior_unchecked(self._check_categories(categories))
+
+    def _prior_unchecked(self, k: np.ndarray) -> Any:
+        """:meth:`prior` of a (B,) int64 array of categories known to be in range (the wrappers'
+        own): the gather without the checks."""
         if self._uniform:
             table = self._table()
             return (table[0][k], table[1][k]) if isinstance(table, tuple) else table[k]
@@ -421,6 +429,13 @@ class BeliefStore:
             idx = categories.to(device=device, dtype=torch.int64)
         else:
             idx = torch.as_tensor(self._check_categories(categories), device=device)
+            if idx.dtype in _INDEX_DTYPES:
+                # Checked, 1-D and in range: index_select is table[idx] (the same rows, a fresh
+                # contiguous tensor) at half the cost of the general indexing machinery. A
+                # tensor passed in keeps table[idx] and its behaviour for any index.
+                if isinstance(table, tuple):
+                    return table[0].index_select(0, idx), table[1].index_select(0, idx)
+                return table.index_select(0, idx)
         if isinstance(table, tuple):
             return table[0][idx], table[1][idx]
         return table[idx]

@@ -325,9 +325,28 @@ class CBDBeliefVectorWrapper(VectorWrapper):
         self._has_obs = False
         self._categories = np.zeros(self.num_envs, dtype=np.int64)
         self._resetting = np.zeros(self.num_envs, dtype=bool)
+        # A constant β is read once instead of on every step.
+        self._constant_beta = (
+            float(self.beta_schedule.end)
+            if isinstance(self.beta_schedule, ConstantSchedule)
+            else None
+        )
+        self._next_step = self.autoreset_mode == AutoresetMode.NEXT_STEP
+        # Templates whose .copy() makes the fresh per-step arrays: a copy costs a fraction of
+        # np.ones / np.zeros, which are Python functions around an empty and a fill.
+        self._all_true = np.ones(self.num_envs, dtype=bool)
+        self._all_false = np.zeros(self.num_envs, dtype=bool)
+        # One env (the scripts' SyncVectorEnv of one) takes the single-env wrapper's one-row
+        # path: the same checks and numbers as the batch of one, without the batch bookkeeping.
+        self._one = self.num_envs == 1
+        # check_action's exact shortcut for one discrete action (integer comparisons).
+        self._one_discrete_shape = (1,) if self._one and self.store.discrete else None
+        self._one_obs_shape = (1, *self.store._obs_shape)
 
     @property
     def beta(self) -> float:
+        if self._constant_beta is not None:
+            return self._constant_beta
         return self.beta_schedule(self.num_steps)
 
     def flush(self) -> None:
@@ -366,26 +385,47 @@ class CBDBeliefVectorWrapper(VectorWrapper):
             raise gym.error.ResetNeeded("call reset() before step()")
         n_envs = self.num_envs
         executed = np.array(actions, copy=True)
-        blended = np.zeros(n_envs, dtype=bool)
+        blended = self._all_false.copy()
         beta = self.beta
         if self.blend_actions and beta > 0.0:
             blended = (self._rng.random(n_envs) < beta) & ~self._resetting
             if blended.any():
                 executed[blended] = self.store.sample(self._categories[blended], self._rng)
-        next_step = self.autoreset_mode == AutoresetMode.NEXT_STEP
-        credited = ~self._resetting if next_step else np.ones(n_envs, dtype=bool)
+        next_step = self._next_step
+        credited = ~self._resetting if next_step else self._all_true.copy()
+        store = self.store
         # Validated once, here, before the envs move: a bad action leaves envs and store as they
-        # were, and the credit later trusts it.
-        self.store.check_actions(executed, n_envs)
+        # were, and the credit later trusts it. One discrete action: check_action accepts
+        # exactly what the batch check accepts, and hands anything else to it.
+        if executed.shape == self._one_discrete_shape:
+            store.check_action(executed[0])
+        else:
+            store.check_actions(executed, n_envs)
         obs, reward, terminated, truncated, info = self.env.step(executed)
-        n_credited = int(credited.sum())
-        if not self.store.frozen and n_credited:
-            self._rows.act(executed, None if n_credited == n_envs else credited)
-            self.num_steps += n_credited
+        rows = self._rows
+        if self._one:
+            if credited[0] and not store.frozen:
+                rows.act_one(executed[0])  # act() of the batch of one, without its bookkeeping
+                self.num_steps += 1
+        else:
+            n_credited = int(credited.sum())
+            if not store.frozen and n_credited:
+                rows.act(executed, None if n_credited == n_envs else credited)
+                self.num_steps += n_credited
         if next_step:
             self._resetting = np.logical_or(terminated, truncated)
-        self._rows.observe(*self.store.encode(obs))
-        self._categories = self._rows.current_categories()
+        if (
+            self._one
+            and type(obs) is np.ndarray
+            and obs.shape == self._one_obs_shape
+            and obs.dtype.kind == "f"
+        ):  # encode_one of the row is encode of the batch of one, bit for bit (test_one_row)
+            z, category = store.encode_one(obs[0])
+            rows.observe_one(z, category)
+            self._categories = np.array([category if category > 0 else 0], dtype=np.int64)
+        else:
+            rows.observe(*store.encode(obs))
+            self._categories = rows.current_categories()
         self._add_cbd_info(info, executed, blended, credited)
         return obs, reward, terminated, truncated, info
 
@@ -395,19 +435,21 @@ class CBDBeliefVectorWrapper(VectorWrapper):
         """Gymnasium's vector layout: one row per env in every array, each key with its own
         ``_key`` mask array (no two keys share an array, so a consumer may edit one in place)."""
         n_envs = self.num_envs
-        cbd: dict[str, Any] = {"category": self._categories.copy()}
-        prior = self.store.prior(self._categories)  # a gather: fresh arrays
-        if self.store.discrete:
+        categories = self._categories
+        store = self.store
+        cbd: dict[str, Any] = {"category": categories.copy()}
+        # A gather (fresh arrays); the categories are the store's own, in range: not checked.
+        prior = store._prior_unchecked(categories)
+        if store.discrete:
             cbd["prior"] = prior
         else:
             cbd["prior_mean"], cbd["prior_var"] = prior
-        cbd.update(
-            beta=np.full(n_envs, self.beta),
-            action=executed,
-            blended=blended,
-            credited=credited,
-        )
+        cbd["beta"] = np.full(n_envs, self.beta)
+        cbd["action"] = executed
+        cbd["blended"] = blended
+        cbd["credited"] = credited
+        ones = self._all_true
         for key in list(cbd):
-            cbd[f"_{key}"] = np.ones(n_envs, dtype=bool)
+            cbd[f"_{key}"] = ones.copy()
         info["cbd"] = cbd
-        info["_cbd"] = np.ones(n_envs, dtype=bool)
+        info["_cbd"] = ones.copy()
