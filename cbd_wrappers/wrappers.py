@@ -420,7 +420,9 @@ class CBDBeliefVectorWrapper(VectorWrapper):
             and obs.shape == self._one_obs_shape
             and obs.dtype.kind == "f"
         ):  # encode_one of the row is encode of the batch of one, bit for bit (test_one_row)
-            z, category = store.encode_one(obs[0])
+            z = obs[0]
+            # encode_one's own shortcut, whose checks the condition above has made.
+            category = store.ccf.assign_pre(z) if store._row_is_obs else store.encode_one(z)[1]
             rows.observe_one(z, category)
             self._categories = np.array([category if category > 0 else 0], dtype=np.int64)
         else:
@@ -434,22 +436,46 @@ class CBDBeliefVectorWrapper(VectorWrapper):
     ) -> None:
         """Gymnasium's vector layout: one row per env in every array, each key with its own
         ``_key`` mask array (no two keys share an array, so a consumer may edit one in place)."""
-        n_envs = self.num_envs
         categories = self._categories
         store = self.store
-        cbd: dict[str, Any] = {"category": categories.copy()}
         # A gather (fresh arrays); the categories are the store's own, in range: not checked.
         prior = store._prior_unchecked(categories)
-        if store.discrete:
-            cbd["prior"] = prior
-        else:
-            cbd["prior_mean"], cbd["prior_var"] = prior
-        cbd["beta"] = np.full(n_envs, self.beta)
-        cbd["action"] = executed
-        cbd["blended"] = blended
-        cbd["credited"] = credited
+        beta = self.beta
+        # np.full(1, beta) without np.full's Python layer (the same dtype: that of beta).
+        betas = np.array([beta]) if self._one else np.full(self.num_envs, beta)
         ones = self._all_true
-        for key in list(cbd):
-            cbd[f"_{key}"] = ones.copy()
-        info["cbd"] = cbd
+        # Written out as literals (the keys in their documented order, then their masks): the
+        # dict is built every step, and a loop over its keys costs more than the arrays.
+        if store.discrete:
+            info["cbd"] = {
+                "category": categories.copy(),
+                "prior": prior,
+                "beta": betas,
+                "action": executed,
+                "blended": blended,
+                "credited": credited,
+                "_category": ones.copy(),
+                "_prior": ones.copy(),
+                "_beta": ones.copy(),
+                "_action": ones.copy(),
+                "_blended": ones.copy(),
+                "_credited": ones.copy(),
+            }
+        else:
+            info["cbd"] = {
+                "category": categories.copy(),
+                "prior_mean": prior[0],
+                "prior_var": prior[1],
+                "beta": betas,
+                "action": executed,
+                "blended": blended,
+                "credited": credited,
+                "_category": ones.copy(),
+                "_prior_mean": ones.copy(),
+                "_prior_var": ones.copy(),
+                "_beta": ones.copy(),
+                "_action": ones.copy(),
+                "_blended": ones.copy(),
+                "_credited": ones.copy(),
+            }
         info["_cbd"] = ones.copy()
