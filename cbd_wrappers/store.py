@@ -169,6 +169,7 @@ class BeliefStore:
                 slack = (self._unit_tol - 1.0) * self._scale
                 self._low_tol = (low - slack).tolist()
                 self._high_tol = (high + slack).tolist()
+                self._low_list, self._high_list = low.tolist(), high.tolist()
             self._action_size = int(low.size)
             self.belief = GaussianBelief(
                 self.n_categories, int(low.size), 0.0, prior_var, var_floor, decay, prior_count
@@ -569,6 +570,27 @@ class BeliefStore:
                 if 0 <= int(action) - self._action_start < self._n_choices:
                     return
         self.check_actions(np.asarray(action)[None], 1)
+
+    def check_actions_of_one(self, actions: np.ndarray) -> None:
+        """:meth:`check_actions` ``(actions, 1)`` for the vector wrapper's batch of one env.
+
+        A small bounded Box action inside ``[low, high]`` (compared as Python numbers, exact for
+        float32 and float64) is inside the tolerance the batch check allows, so it passes here
+        at once; anything else (NaN fails every comparison) gets the batch check itself, with its
+        errors and its tolerance.
+        """
+        if (
+            self._quick_box
+            and type(actions) is np.ndarray
+            and actions.shape == (1, *self._action_shape)
+            and actions.dtype.kind == "f"
+        ):
+            values = actions.reshape(-1).tolist()
+            if all(map(operator.le, self._low_list, values)) and all(
+                map(operator.le, values, self._high_list)
+            ):
+                return
+        self.check_actions(actions, 1)
 
     def _internal_unchecked(self, actions: np.ndarray) -> np.ndarray:
         """:meth:`_internal` of env-space actions that were validated already."""

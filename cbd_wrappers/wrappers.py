@@ -399,6 +399,8 @@ class CBDBeliefVectorWrapper(VectorWrapper):
         # exactly what the batch check accepts, and hands anything else to it.
         if executed.shape == self._one_discrete_shape:
             store.check_action(executed[0])
+        elif self._one:
+            store.check_actions_of_one(executed)
         else:
             store.check_actions(executed, n_envs)
         obs, reward, terminated, truncated, info = self.env.step(executed)

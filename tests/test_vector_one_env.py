@@ -211,3 +211,34 @@ def test_cartpole_one_env_path_matches_the_batched_path() -> None:
     fast.flush()
     slow.flush()
     assert state_equal(fast.store.state_dict(), slow.store.state_dict())
+
+
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+def test_box_actions_at_the_bounds_pass_as_the_batched_path_passes_them(dtype: Any) -> None:
+    box = spaces.Box(np.array([-1.0, -0.4], np.float32), np.array([1.0, 0.4], np.float32))
+    fast, general = _pair(box, AutoresetMode.NEXT_STEP, flush_every=1)
+    for env in (fast, general):
+        env.reset(seed=0)
+    edge = np.nextafter(np.float32(0.4), np.float32(1.0))  # beyond the bound, within tolerance
+    cases = [
+        [1.0, 0.4],
+        [-1.0, -0.4],
+        [1.0 + 1e-6, edge],
+        [-1.0 - 1e-6, -edge],
+        [1.0 + 1e-3, 0.0],  # beyond the tolerance
+        [0.0, -np.inf],
+    ]
+    for values in cases:
+        action = np.array([values], dtype)
+        outcomes = []
+        for env in (fast, general):
+            try:
+                outcomes.append(env.step(action)[4])
+            except ValueError as exc:
+                outcomes.append(str(exc))
+        if isinstance(outcomes[0], str):
+            assert outcomes[0] == outcomes[1]
+        else:
+            _assert_same_info(outcomes[0], outcomes[1])
+    assert fast.num_steps == general.num_steps == 4
+    assert state_equal(fast.store.state_dict(), general.store.state_dict())
