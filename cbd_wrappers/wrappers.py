@@ -422,9 +422,7 @@ class CBDBeliefVectorWrapper(VectorWrapper):
             and obs.shape == self._one_obs_shape
             and obs.dtype.kind == "f"
         ):  # encode_one of the row is encode of the batch of one, bit for bit (test_one_row)
-            z = obs[0]
-            # encode_one's own shortcut, whose checks the condition above has made.
-            category = store.ccf.assign_pre(z) if store._row_is_obs else store.encode_one(z)[1]
+            z, category = store.encode_one(obs[0])
             rows.observe_one(z, category)
             self._categories = np.array([category if category > 0 else 0], dtype=np.int64)
         else:
