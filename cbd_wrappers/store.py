@@ -38,6 +38,9 @@ _SQUASH_EPS = 1e-6
 ABLATIONS = ("none", "uniform_prior", "shuffled_categories")
 # Index tensors that Tensor.index_select takes (an unsigned numpy batch becomes another dtype).
 _INDEX_DTYPES = (torch.int64, torch.int32)
+# The scalar types whose values the batch check reads as discrete actions. An exact type test:
+# np.timedelta64 subclasses np.integer and bool subclasses int, but the batch check refuses both.
+_INTEGER_TYPES = frozenset({int, *(np.dtype(c).type for c in np.typecodes["AllInteger"])})
 
 
 class BeliefStore:
@@ -166,10 +169,7 @@ class BeliefStore:
             if self._squash:
                 self._inv_scale = 1.0 / self._scale
                 self._unit_tol = 1.0 + 1e-5 * np.maximum(1.0, 1.0 / self._scale)
-                slack = (self._unit_tol - 1.0) * self._scale
-                self._low_tol = (low - slack).tolist()
-                self._high_tol = (high + slack).tolist()
-                self._low_list, self._high_list = low.tolist(), high.tolist()
+                self._quick_low, self._quick_high = self._quick_bounds(low, high)
             self._action_size = int(low.size)
             self.belief = GaussianBelief(
                 self.n_categories, int(low.size), 0.0, prior_var, var_floor, decay, prior_count
@@ -189,8 +189,17 @@ class BeliefStore:
         )
         self._flat_input = isinstance(self.ccf.featurizer, RunningNormalizer)
         self._action_shape = tuple(action_space.shape or ())
-        # check_action compares small bounded Box actions as Python numbers.
-        self._quick_box = not self.discrete and self._squash and self._action_size <= 8
+        # check_action compares small bounded Box actions as Python numbers, where every
+        # dimension has bounds that the batch check is known to accept.
+        self._quick_box = (
+            not self.discrete
+            and self._squash
+            and self._action_size <= 8
+            and np.isfinite(self._quick_low).all()
+            and np.isfinite(self._quick_high).all()
+        )
+        self._one_action_shape = (1, *self._action_shape)
+        self._vector_action = len(self._action_shape) == 1
         self._action_start = int(getattr(action_space, "start", 0))
         self._n_choices = int(getattr(action_space, "n", 0))
         self._obs_shape = tuple(observation_space.shape or ())
@@ -550,47 +559,91 @@ class BeliefStore:
             raise ValueError(f"actions are outside the bounds of {self.action_space}")
         return unit
 
-    def check_action(self, action: Any) -> None:
-        """Raise ``ValueError`` unless ``action`` (one, unbatched) is valid for the action space.
+    def check_action(self, action: Any, batch_of_one: bool = False) -> None:
+        """Raise ``ValueError`` unless ``action`` is one valid action for the action space:
+        unbatched, or with ``batch_of_one`` a batch of one shaped ``(1, *shape)`` (a vector env
+        of one).
 
-        The per-step check of the wrappers: small actions are compared as Python numbers, which
-        costs a fraction of the numpy round trip.
+        Accepts and refuses exactly what the batch check does, ``check_actions(action, 1)`` of
+        the batch of one (``np.asarray(action)[None]`` when unbatched), with its messages. It is
+        the wrappers' per-step check, so where it can vouch for an action itself it skips the
+        batch check's numpy round trip, which costs several times as much. It vouches only for
+
+        * a small bounded Box action of float16, float32 or float64 whose values all lie within
+          the bounds, or within the part of the batch check's tolerance beyond them that the
+          batch check's own arithmetic accepts (:meth:`_quick_bounds`), compared as Python
+          floats (exact for those dtypes; NaN fails every comparison);
+        * a discrete action that is an integer in range: an integer scalar or an integer array
+          of the action's own shape, or with ``batch_of_one`` an integer array of shape ``(1,)``.
+
+        Everything else, valid or not, goes to the batch check, so one test of what a quick
+        valid action is serves both forms and cannot drift from the batch check's verdicts.
         """
         if self._quick_box:
             a = action if type(action) is np.ndarray else np.asarray(action)
-            if a.shape == self._action_shape and a.dtype.kind == "f":
-                values = a.tolist() if a.ndim == 1 else a.reshape(-1).tolist()
-                # NaN fails every comparison, so it falls through to the full check below.
-                if all(map(operator.le, self._low_tol, values)) and all(
-                    map(operator.le, values, self._high_tol)
+            # Not longdouble: the batch check's bound test runs in that precision then, and its
+            # edge is not float64's.
+            if a.dtype.char in "efd" and a.shape == (
+                self._one_action_shape if batch_of_one else self._action_shape
+            ):
+                if self._vector_action:  # (D,), or (1, D) whose one row holds the values
+                    values = a.tolist()
+                    if batch_of_one:
+                        values = values[0]
+                else:
+                    values = a.reshape(-1).tolist()
+                if all(map(operator.le, self._quick_low, values)) and all(
+                    map(operator.le, values, self._quick_high)
                 ):
                     return
         elif self.discrete:
-            if type(action) is int or isinstance(action, np.integer):
-                if 0 <= int(action) - self._action_start < self._n_choices:
+            kind = type(action)
+            if kind in _INTEGER_TYPES:
+                # A scalar is one unbatched action; a batch of one must be an array.
+                if not batch_of_one and 0 <= int(action) - self._action_start < self._n_choices:
                     return
-        self.check_actions(np.asarray(action)[None], 1)
-
-    def check_actions_of_one(self, actions: np.ndarray) -> None:
-        """:meth:`check_actions` ``(actions, 1)`` for the vector wrapper's batch of one env.
-
-        A small bounded Box action inside ``[low, high]`` (compared as Python numbers, exact for
-        float32 and float64) is inside the tolerance the batch check allows, so it passes here
-        at once; anything else (NaN fails every comparison) gets the batch check itself, with its
-        errors and its tolerance.
-        """
-        if (
-            self._quick_box
-            and type(actions) is np.ndarray
-            and actions.shape == (1, *self._action_shape)
-            and actions.dtype.kind == "f"
-        ):
-            values = actions.reshape(-1).tolist()
-            if all(map(operator.le, self._low_list, values)) and all(
-                map(operator.le, values, self._high_list)
+            elif (
+                kind is np.ndarray
+                and action.shape == ((1,) if batch_of_one else ())
+                and action.dtype.kind in "iu"
+                and 0 <= action.item() - self._action_start < self._n_choices
             ):
                 return
-        self.check_actions(actions, 1)
+        self.check_actions(action if batch_of_one else np.asarray(action)[None], 1)
+
+    def check_actions_of_one(self, actions: Any) -> None:
+        """:meth:`check_actions` ``(actions, 1)`` for a batch of one env, with the per-step
+        check's shortcut: ``check_action(actions, batch_of_one=True)``."""
+        self.check_action(actions, batch_of_one=True)
+
+    def _quick_bounds(self, low: np.ndarray, high: np.ndarray) -> tuple[list[float], list[float]]:
+        """The per-dimension bounds within which :meth:`check_action` vouches for a Box action.
+
+        The batch check accepts values a tolerance beyond ``[low, high]``; in float arithmetic,
+        though, its test may refuse the edge of that tolerance by a rounding, refuse a bound
+        itself (a narrow box far from zero, whose centre rounds to one of its ends; a box of zero
+        width, whose ``1 / scale`` is inf) or accept everything finite (a box whose width
+        overflows). So each end is the first of the whole tolerance, half of it and the bound
+        itself that the batch check's own arithmetic accepts, else infinite, which turns the
+        quick test off. Where ``1 / scale`` is finite the batch check's unit value is monotonic
+        in the action, so it accepts everything between two ends that it accepts; where it is
+        not, it refuses the centre of the box and accepts what lies on either side, and no
+        interval is safe.
+        """
+        low, high = low.astype(np.float64), high.astype(np.float64)
+        slack = (self._unit_tol - 1.0) * self._scale
+        monotonic = np.isfinite(self._unit_tol)  # _unit_tol is inf exactly where 1 / scale is
+        quick_low, quick_high = np.full_like(low, np.inf), np.full_like(high, -np.inf)
+        # The bound itself last: the tolerance admits actions that overshoot by a rounding.
+        for part in (slack, slack / 2.0, 0.0):
+            for bound, end, sign in ((low, quick_low, -1.0), (high, quick_high, 1.0)):
+                candidate = bound + sign * part
+                # check_actions' bound test, element for element, in its float64 arithmetic.
+                with np.errstate(invalid="ignore", over="ignore"):
+                    unit = (candidate - self._bias) * self._inv_scale
+                    free = monotonic & ~np.isfinite(end) & (np.abs(unit) <= self._unit_tol)
+                end[free] = candidate[free]
+        return quick_low.tolist(), quick_high.tolist()
 
     def _internal_unchecked(self, actions: np.ndarray) -> np.ndarray:
         """:meth:`_internal` of env-space actions that were validated already."""

@@ -339,8 +339,6 @@ class CBDBeliefVectorWrapper(VectorWrapper):
         # One env (the scripts' SyncVectorEnv of one) takes the single-env wrapper's one-row
         # path: the same checks and numbers as the batch of one, without the batch bookkeeping.
         self._one = self.num_envs == 1
-        # check_action's exact shortcut for one discrete action (integer comparisons).
-        self._one_discrete_shape = (1,) if self._one and self.store.discrete else None
         self._one_obs_shape = (1, *self.store._obs_shape)
 
     @property
@@ -395,12 +393,10 @@ class CBDBeliefVectorWrapper(VectorWrapper):
         credited = ~self._resetting if next_step else self._all_true.copy()
         store = self.store
         # Validated once, here, before the envs move: a bad action leaves envs and store as they
-        # were, and the credit later trusts it. One discrete action: check_action accepts
-        # exactly what the batch check accepts, and hands anything else to it.
-        if executed.shape == self._one_discrete_shape:
-            store.check_action(executed[0])
-        elif self._one:
-            store.check_actions_of_one(executed)
+        # were, and the credit later trusts it. One env: check_action accepts exactly what the
+        # batch check accepts, and hands anything it cannot vouch for to it.
+        if self._one:
+            store.check_action(executed, batch_of_one=True)
         else:
             store.check_actions(executed, n_envs)
         obs, reward, terminated, truncated, info = self.env.step(executed)

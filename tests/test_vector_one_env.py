@@ -2,9 +2,10 @@
 
 ``CBDBeliefVectorWrapper`` over a vector env of one (the CleanRL scripts' ``SyncVectorEnv``)
 steps through the single-env wrapper's one-row machinery (``BeliefStore.encode_one``,
-``check_action``, ``_PairRows.act_one``). These tests run it beside the same wrapper forced onto
-the general batched path and hold the two to the same observations, ``info`` contents (values,
-dtypes, shapes and separate mask arrays), beliefs, step counts and errors.
+``check_action(..., batch_of_one=True)``, ``_PairRows.act_one``). These tests run it beside the
+same wrapper forced onto the general batched path and hold the two to the same observations,
+``info`` contents (values, dtypes, shapes and separate mask arrays), beliefs, step counts and
+errors.
 """
 
 from __future__ import annotations
@@ -63,7 +64,6 @@ def _pair(
         env = CBDBeliefVectorWrapper(vec, n_categories=4, warmup=32, refit_every=50, seed=3, **kw)
         if general:  # the batched path the one-env path stands for
             env._one = False
-            env._one_discrete_shape = None
         envs.append(env)
     return envs[0], envs[1]
 
@@ -146,6 +146,8 @@ def _raised(env: CBDBeliefVectorWrapper, action: Any) -> str:
         (spaces.Discrete(3), np.array([np.nan])),
         (spaces.Discrete(3), np.array([0, 1])),
         (spaces.Discrete(3), np.array(1)),
+        (spaces.Discrete(3), np.array([1], dtype=object)),  # its element is a valid int
+        (spaces.Discrete(3), np.array([True])),
         (spaces.Discrete(3, start=-1), np.array([2])),
         (spaces.Box(-1.0, 1.0, (2,), np.float32), np.array([[2.0, 0.0]], np.float32)),
         (spaces.Box(-1.0, 1.0, (2,), np.float32), np.array([[np.nan, 0.0]], np.float32)),
@@ -197,7 +199,7 @@ def test_cartpole_one_env_path_matches_the_batched_path() -> None:
             seed=0,
         )
         if general:
-            env._one, env._one_discrete_shape = False, None
+            env._one = False
         envs.append(env)
     fast, slow = envs
     rng = np.random.default_rng(0)
