@@ -47,6 +47,7 @@ from cleanrl_cbd import common
 from cleanrl_cbd.checkpoint import Checkpointer
 from cleanrl_cbd.common import DiscreteReplayBuffer as ReplayBuffer
 from cleanrl_cbd.common import parse_env_kwargs
+from cleanrl_cbd.flat_params import FlatParameters
 
 
 @dataclass
@@ -341,11 +342,11 @@ def main(args: Args) -> dict[str, Any]:
     )  # fmt: skip
 
     q_network = QNetwork(obs_space, n_actions, args.hidden_sizes, args.dueling).to(device)
-    # The fused kernel does one pass over all parameters: ~2x faster updates for small MLPs on CPU.
-    optimizer = torch.optim.Adam(q_network.parameters(), lr=args.learning_rate, fused=True)
     target_network = QNetwork(obs_space, n_actions, args.hidden_sizes, args.dueling).to(device)
     target_network.load_state_dict(q_network.state_dict())
-    target_params, online_params = list(target_network.parameters()), list(q_network.parameters())
+    # Flat parameters and gradients: clip, fused Adam and target update in one pass each, not six.
+    online_flat, target_flat = FlatParameters(q_network), FlatParameters(target_network, False)
+    optimizer = torch.optim.Adam([online_flat.param], lr=args.learning_rate, fused=True)
     rb = ReplayBuffer(args.buffer_size, obs_space)
     if pixels:
         print(f"replay buffer: {(rb.obs.nbytes + rb.next_obs.nbytes) / 2**30:.1f} GiB of uint8")
@@ -436,15 +437,14 @@ def main(args: Args) -> dict[str, Any]:
                 old_val = q_network(phase_obs[batch]).gather(1, phase_actions[batch]).squeeze(1)
                 loss = F.smooth_l1_loss(old_val, td_target)
 
-                optimizer.zero_grad()
+                online_flat.zero_grad()
                 loss.backward()
-                nn.utils.clip_grad_norm_(q_network.parameters(), args.max_grad_norm)
+                online_flat.clip_grad_norm_(args.max_grad_norm)
                 optimizer.step()
                 n_gradient_steps += 1
 
                 if n_gradient_steps % args.target_network_frequency == 0:
-                    with torch.no_grad():
-                        torch._foreach_lerp_(target_params, online_params, args.tau)
+                    target_flat.lerp_(online_flat, args.tau)
 
             # .item() syncs and a JSON line: at the phase after each multiple of log_every
             if global_step % args.log_every < args.train_frequency:

@@ -30,7 +30,9 @@ Format (version :data:`VERSION`): ``<run>/checkpoints/step-<N>/`` holds ``tensor
 ``arrays.npz``, ``state.json`` and ``beliefs.npz``; ``<run>/checkpoint.json`` is the manifest
 (format, version, script, step, config, the folder and the SHA-256 of each file). Each file is
 written under a temporary name, fsynced and renamed, and the manifest is replaced last, so a kill
-at any moment leaves the previous checkpoint readable. Nothing is pickled.
+at any moment leaves the previous checkpoint readable. Nothing is pickled. Version 2: cbd_dqn's
+optimizer holds one flat parameter (``cleanrl_cbd/flat_params.py``), so a version-1 optimizer
+state would not fit; version 1 is refused by name before anything is touched.
 
 Example:
     >>> import tempfile, torch
@@ -62,7 +64,7 @@ import numpy as np
 import torch
 
 FORMAT = "cbd-rl-checkpoint"
-VERSION = 1
+VERSION = 2
 MANIFEST = "checkpoint.json"
 FOLDER = "checkpoints"
 FILES = ("tensors.pt", "arrays.npz", "state.json")
