@@ -6,7 +6,6 @@ import math
 from typing import Any
 
 import numpy as np
-from sklearn.cluster import MiniBatchKMeans
 
 from cbd_wrappers.features import StatefulFeaturizer
 from cbd_wrappers.threads import MIN_WORK_ONE_ROW, ThreadLimit
@@ -96,6 +95,10 @@ class OnlineKMeans:
             pad = np.repeat(unique[:1], self.n_categories - len(unique), axis=0)
             centroids = np.concatenate([unique, pad], axis=0)
         else:
+            # Imported here: scikit-learn's import takes about a second, and a run without
+            # CBD, or a store that never fits, should not pay it.
+            from sklearn.cluster import MiniBatchKMeans
+
             km = MiniBatchKMeans(
                 n_clusters=self.n_categories,
                 n_init=3,

@@ -20,7 +20,6 @@ from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 from gymnasium import spaces
-from sklearn.random_projection import GaussianRandomProjection
 
 FeaturizerFn = Callable[[np.ndarray], np.ndarray]
 
@@ -205,6 +204,8 @@ class PixelFeaturizer:
         n_channels = int(np.prod([self.obs_shape[i] for i in self._channel_axes])) or 1
         self.pooled_dim = gh * gw * n_channels
         self.dim = min(int(n_components), self.pooled_dim)
+        from sklearn.random_projection import GaussianRandomProjection  # ~1 s: only when used
+
         projection = GaussianRandomProjection(n_components=self.dim, random_state=seed)
         projection.fit(np.zeros((1, self.pooled_dim), dtype=np.float32))
         self.components = np.ascontiguousarray(projection.components_.T, dtype=np.float32)
