@@ -648,8 +648,8 @@ SETTINGS_NOTES = [
     "life, FIRE on reset, 84×84, reward clipping; the game made with `frameskip=1`) and a "
     "4-frame stack; 4 epochs of 4 minibatches, lr 2.5e-4 annealed, clip 0.1. CleanRL's "
     "`ppo_atari.py` is not among the anchors.",
-    "- Each program keeps its own default torch threads: the scripts' `--threads` is not "
-    "passed (`cbd_dqn.py` defaults to 1), SB3 and CleanRL use torch's default.",
+    "- Every program uses torch's default threads: the scripts' `--threads` is not passed "
+    "(its default, 0, keeps torch's), and SB3 and CleanRL do not set them.",
 ]
 
 
