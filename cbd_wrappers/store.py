@@ -34,6 +34,11 @@ FORMAT_VERSION = 2
 _READABLE_VERSIONS = (1, 2)
 # Keeps atanh finite at the edges of a bounded action space: |u| <= atanh(1 - 1e-6) ≈ 7.25.
 _SQUASH_EPS = 1e-6
+# How far past its bounds a Box action may lie: this fraction of the dimension's half-width, and
+# at least the absolute floor, so that an env's float32 roundings at the bounds still pass.
+_BOUND_RTOL = 1e-5
+_BOUND_ATOL = 1e-5
+_FLOAT64_MAX = float(np.finfo(np.float64).max)
 # The ablations of the fair trial (benchmarks/PROTOCOL.md); "none" is CBD itself.
 ABLATIONS = ("none", "uniform_prior", "shuffled_categories")
 # Index tensors that Tensor.index_select takes (an unsigned numpy batch becomes another dtype).
@@ -164,12 +169,14 @@ class BeliefStore:
                     f"got low={low}, high={high}"
                 )
             self._squash = bool(bounded.all())
-            self._scale = ((high - low) / 2.0).astype(np.float64) if self._squash else None
-            self._bias = ((high + low) / 2.0).astype(np.float64) if self._squash else None
+            self._scale: np.ndarray | None = None
+            self._bias: np.ndarray | None = None
             if self._squash:
-                self._inv_scale = 1.0 / self._scale
-                self._unit_tol = 1.0 + 1e-5 * np.maximum(1.0, 1.0 / self._scale)
-                self._quick_low, self._quick_high = self._quick_bounds(low, high)
+                self._scale, self._bias, self._inv_scale = _unit_rescaling(low, high)
+                self._low_limit, self._high_limit = _tolerance_limits(low, high)
+                # check_action's copy of the limits, for its comparisons of Python floats.
+                self._quick_low = self._low_limit.tolist()
+                self._quick_high = self._high_limit.tolist()
             self._action_size = int(low.size)
             self.belief = GaussianBelief(
                 self.n_categories, int(low.size), 0.0, prior_var, var_floor, decay, prior_count
@@ -189,15 +196,8 @@ class BeliefStore:
         )
         self._flat_input = isinstance(self.ccf.featurizer, RunningNormalizer)
         self._action_shape = tuple(action_space.shape or ())
-        # check_action compares small bounded Box actions as Python numbers, where every
-        # dimension has bounds that the batch check is known to accept.
-        self._quick_box = (
-            not self.discrete
-            and self._squash
-            and self._action_size <= 8
-            and np.isfinite(self._quick_low).all()
-            and np.isfinite(self._quick_high).all()
-        )
+        # check_action compares small bounded Box actions (at most 8 values) as Python numbers.
+        self._quick_box = not self.discrete and self._squash and self._action_size <= 8
         self._one_action_shape = (1, *self._action_shape)
         self._vector_action = len(self._action_shape) == 1
         self._action_start = int(getattr(action_space, "start", 0))
@@ -518,8 +518,21 @@ class BeliefStore:
     def check_actions(self, actions: Any, n: int) -> np.ndarray:
         """Raise ``ValueError`` unless ``actions`` is a valid batch of ``n``; return them checked.
 
-        Discrete actions come back as 0-based int64 indices; Box actions as the (n, D) array
-        rescaled to [-1, 1] when the box is bounded (see :meth:`_internal`).
+        Discrete actions must be integers (or integral floats) in range; they come back as
+        0-based int64 indices.
+
+        Box actions must be finite. For a bounded box each value must also lie within
+        ``[low - tol, high + tol]`` of its dimension, where ``tol = max(1e-5, 1e-5 * (high -
+        low) / 2)``: a tolerance relative to the half-width with an absolute floor, which lets
+        an env's roundings at the bounds pass. The two limits are computed once, in float64 from
+        the bounds themselves, rounded once and clipped to float64's finite range (so that
+        ``inf`` never passes), and each value is compared with them exactly, whatever its dtype
+        (integers beyond 2**53 excepted, which numpy compares as float64). So every box has the
+        same edge, however narrow, wide or far from zero it is.
+
+        Box actions come back as the (n, D) array, rescaled to about [-1, 1] when the box is
+        bounded (``(a - bias) / scale``, see :func:`_unit_rescaling` and :meth:`_internal`); a
+        dimension of zero width maps to 0.
         """
         a = np.asarray(actions)
         if self.discrete:
@@ -551,13 +564,12 @@ class BeliefStore:
             if not np.isfinite(flat).all():
                 raise ValueError("actions contain NaN or inf")
             return flat
-        unit = (flat - self._bias) * self._inv_scale
-        # One comparison catches NaN, inf and out-of-bounds alike (NaN compares False).
-        if not (np.abs(unit) <= self._unit_tol).all():
+        # The finite limits catch NaN, inf and out-of-bounds alike (NaN compares False).
+        if not ((flat >= self._low_limit) & (flat <= self._high_limit)).all():
             if not np.isfinite(flat).all():
                 raise ValueError("actions contain NaN or inf")
             raise ValueError(f"actions are outside the bounds of {self.action_space}")
-        return unit
+        return (flat - self._bias) * self._inv_scale
 
     def check_action(self, action: Any, batch_of_one: bool = False) -> None:
         """Raise ``ValueError`` unless ``action`` is one valid action for the action space:
@@ -570,9 +582,9 @@ class BeliefStore:
         batch check's numpy round trip, which costs several times as much. It vouches only for
 
         * a small bounded Box action of float16, float32 or float64 whose values all lie within
-          the bounds, or within the part of the batch check's tolerance beyond them that the
-          batch check's own arithmetic accepts (:meth:`_quick_bounds`), compared as Python
-          floats (exact for those dtypes; NaN fails every comparison);
+          the batch check's limits ``[low - tol, high + tol]``, compared as Python floats with
+          the same float64 limits (exact for those dtypes, as numpy's comparisons are; NaN
+          fails every comparison and the limits are finite, so inf fails too);
         * a discrete action that is an integer in range: an integer scalar or an integer array
           of the action's own shape, or with ``batch_of_one`` an integer array of shape ``(1,)``.
 
@@ -581,8 +593,8 @@ class BeliefStore:
         """
         if self._quick_box:
             a = action if type(action) is np.ndarray else np.asarray(action)
-            # Not longdouble: the batch check's bound test runs in that precision then, and its
-            # edge is not float64's.
+            # Not longdouble: tolist() would not give Python floats (the batch check compares it
+            # exactly).
             if a.dtype.char in "efd" and a.shape == (
                 self._one_action_shape if batch_of_one else self._action_shape
             ):
@@ -615,35 +627,6 @@ class BeliefStore:
         """:meth:`check_actions` ``(actions, 1)`` for a batch of one env, with the per-step
         check's shortcut: ``check_action(actions, batch_of_one=True)``."""
         self.check_action(actions, batch_of_one=True)
-
-    def _quick_bounds(self, low: np.ndarray, high: np.ndarray) -> tuple[list[float], list[float]]:
-        """The per-dimension bounds within which :meth:`check_action` vouches for a Box action.
-
-        The batch check accepts values a tolerance beyond ``[low, high]``; in float arithmetic,
-        though, its test may refuse the edge of that tolerance by a rounding, refuse a bound
-        itself (a narrow box far from zero, whose centre rounds to one of its ends; a box of zero
-        width, whose ``1 / scale`` is inf) or accept everything finite (a box whose width
-        overflows). So each end is the first of the whole tolerance, half of it and the bound
-        itself that the batch check's own arithmetic accepts, else infinite, which turns the
-        quick test off. Where ``1 / scale`` is finite the batch check's unit value is monotonic
-        in the action, so it accepts everything between two ends that it accepts; where it is
-        not, it refuses the centre of the box and accepts what lies on either side, and no
-        interval is safe.
-        """
-        low, high = low.astype(np.float64), high.astype(np.float64)
-        slack = (self._unit_tol - 1.0) * self._scale
-        monotonic = np.isfinite(self._unit_tol)  # _unit_tol is inf exactly where 1 / scale is
-        quick_low, quick_high = np.full_like(low, np.inf), np.full_like(high, -np.inf)
-        # The bound itself last: the tolerance admits actions that overshoot by a rounding.
-        for part in (slack, slack / 2.0, 0.0):
-            for bound, end, sign in ((low, quick_low, -1.0), (high, quick_high, 1.0)):
-                candidate = bound + sign * part
-                # check_actions' bound test, element for element, in its float64 arithmetic.
-                with np.errstate(invalid="ignore", over="ignore"):
-                    unit = (candidate - self._bias) * self._inv_scale
-                    free = monotonic & ~np.isfinite(end) & (np.abs(unit) <= self._unit_tol)
-                end[free] = candidate[free]
-        return quick_low.tolist(), quick_high.tolist()
 
     def _internal_unchecked(self, actions: np.ndarray) -> np.ndarray:
         """:meth:`_internal` of env-space actions that were validated already."""
@@ -805,6 +788,43 @@ class BeliefStore:
         if not self._shuffled:
             return {}
         return {"shuffle_rng": self._shuffle_rng.bit_generator.state}
+
+
+def _unit_rescaling(low: np.ndarray, high: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(scale, bias, 1 / scale)`` of a bounded Box, float64 per dimension: ``(a - bias) / scale``
+    maps ``[low, high]`` onto ``[-1, 1]``, the unit action that :meth:`BeliefStore._internal`
+    squashes.
+
+    Scale and bias are the half-width and centre computed in the space's own dtype, then
+    widened: the numbers the beliefs learn from stay those of earlier versions. (They are not
+    the bounds check's arithmetic, which works from the bounds in float64.) A dimension whose
+    scale has no finite reciprocal (zero width, or a float64 width so small that ``1 / scale``
+    overflows) carries no information and maps every value to 0: its ``1 / scale`` is 0, and a
+    zero-width dimension's bias is its bound (the centre, unless ``high + low`` overflowed).
+    A box whose width overflows the dtype has an infinite scale, and its values map to 0 too.
+    """
+    with np.errstate(over="ignore", divide="ignore"):
+        scale = ((high - low) / 2.0).astype(np.float64)
+        bias = ((high + low) / 2.0).astype(np.float64)
+        inv_scale = 1.0 / scale
+    inv_scale[~np.isfinite(inv_scale)] = 0.0
+    zero = scale == 0.0
+    bias[zero] = low[zero]
+    return scale, bias, inv_scale
+
+
+def _tolerance_limits(low: np.ndarray, high: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The float64 limits ``low - tol`` and ``high + tol`` of a bounded Box's bounds check
+    (:meth:`BeliefStore.check_actions`), ``tol = max(atol, rtol * (high - low) / 2)``, clipped to
+    float64's finite range so that a comparison with them also refuses ``inf`` and NaN."""
+    low, high = low.astype(np.float64), high.astype(np.float64)
+    half_width = 0.5 * high - 0.5 * low  # (high - low) / 2, without overflow for any bounds
+    tol = np.maximum(_BOUND_ATOL, _BOUND_RTOL * half_width)
+    with np.errstate(over="ignore"):  # past float64's range: the clip brings it back
+        return (
+            np.maximum(low - tol, -_FLOAT64_MAX),
+            np.minimum(high + tol, _FLOAT64_MAX),
+        )
 
 
 def _name(path: Any) -> str:

@@ -2,12 +2,12 @@
 
 ``BeliefStore.check_action`` (one unbatched action, or with ``batch_of_one`` the batch of a vector
 env of one) vouches for the actions it can prove valid without numpy and hands everything else to
-``check_actions``. Proving is the delicate part: the batch check accepts a tolerance beyond the
-Box bounds, computed in float arithmetic whose roundings move its edge by an ulp, and odd boxes
-(narrow ones far from zero, zero-width ones, ones whose width overflows) make it refuse values
-inside the bounds or accept values far outside. These tests hold the quick check to the batch
-check on such boxes and on the awkward inputs of both kinds of action space, and check that the
-common actions do take the quick way.
+``check_actions``. For a bounded Box both compare each value with the same float64 limits,
+``low - tol`` and ``high + tol`` (see ``tests/test_box_bounds.py`` for the rule itself), so the
+quick check must agree to the ulp at the edge of the tolerance, on odd boxes (narrow ones far
+from zero, zero-width ones, ones whose width overflows) and for every dtype. These tests hold it
+to the batch check on such boxes and on the awkward inputs of both kinds of action space, check
+that neither warns, and check that the common actions do take the quick way.
 """
 
 from __future__ import annotations
@@ -31,18 +31,13 @@ _SETTINGS = settings(max_examples=300, deadline=None)
 
 
 def _store(action_space: spaces.Space[Any]) -> BeliefStore:
-    with warnings.catch_warnings():
-        # Odd boxes overflow or divide by zero while the store derives its scale from them.
-        warnings.simplefilter("ignore", RuntimeWarning)
-        return BeliefStore(OBS, action_space, n_categories=2, warmup=2)
+    return BeliefStore(OBS, action_space, n_categories=2, warmup=2)
 
 
 def _verdict(check: Any, *args: Any, **kw: Any) -> tuple[str, str] | None:
     """``None`` where ``check`` accepts, else the type and message of what it raised."""
     try:
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", RuntimeWarning)  # inf * 0 in the batch check
-            check(*args, **kw)
+        check(*args, **kw)
     except (ValueError, TypeError, OverflowError) as exc:
         return type(exc).__name__, str(exc)
     return None
@@ -78,6 +73,7 @@ _ACTION_DTYPES = st.sampled_from(
 )
 # Where an action's value lies, in units of the batch check's tolerance beyond the bound.
 _BEYOND = st.sampled_from([0.0, 0.25, 0.5, 0.999, 1.0, 1.001, 2.0, 10.0])
+_BIG = float(np.finfo(np.float64).max)
 
 
 @st.composite
@@ -102,8 +98,9 @@ def box_values(draw: st.DrawFn, box: spaces.Box) -> list[float]:
     """Values near and beyond the bounds, inside them, and not finite, one per dimension."""
     values = []
     for low, high in zip(box.low.reshape(-1).tolist(), box.high.reshape(-1).tolist(), strict=True):
-        slack = 1e-5 * max((high - low) / 2.0, 1.0) if math.isfinite(high - low) else 0.0
-        which = draw(st.sampled_from(["low", "high", "inside", "ulps", "special", "any"]))
+        # The batch check's tolerance (0 for an unbounded box); high / 2 - low / 2 cannot overflow.
+        slack = 1e-5 * max(high / 2 - low / 2, 1.0) if math.isfinite(high - low) else 0.0
+        which = draw(st.sampled_from(["low", "high", "inside", "ulps", "edge", "special", "any"]))
         if which == "low":
             values.append(low - draw(_BEYOND) * slack)
         elif which == "high":
@@ -115,6 +112,12 @@ def box_values(draw: st.DrawFn, box: spaces.Box) -> list[float]:
             end, step = draw(st.sampled_from([(low, -math.inf), (high, math.inf)]))
             for _ in range(draw(st.integers(0, 3))):
                 end = math.nextafter(end, step)
+            values.append(end)
+        elif which == "edge":  # the tolerance's edge as the batch check rounds it, and its ulps
+            end = draw(st.sampled_from([max(low - slack, -_BIG), min(high + slack, _BIG)]))
+            steps = draw(st.integers(-2, 2))
+            for _ in range(abs(steps)):
+                end = math.nextafter(end, math.copysign(math.inf, steps))
             values.append(end)
         elif which == "special":
             values.append(draw(st.sampled_from([math.nan, math.inf, -math.inf, 0.0, -0.0])))
@@ -129,6 +132,7 @@ def _cast(values: list[float], shape: tuple[int, ...], dtype: Any) -> np.ndarray
         return np.array(values, np.float64).astype(dtype).reshape(shape)
 
 
+@pytest.mark.filterwarnings("error::RuntimeWarning")
 @_SETTINGS
 @given(data=st.data(), box=box_spaces(), dtype=_ACTION_DTYPES)
 def test_box_quick_check_is_the_batch_check(data: st.DataObject, box: spaces.Box, dtype: Any):
@@ -143,6 +147,7 @@ def test_box_quick_check_is_the_batch_check(data: st.DataObject, box: spaces.Box
         _assert_agree(store, action[()])
 
 
+@pytest.mark.filterwarnings("error::RuntimeWarning")
 @_SETTINGS
 @given(data=st.data(), box=box_spaces(), dtype=_ACTION_DTYPES)
 def test_box_quick_check_refuses_wrong_shapes_as_the_batch_check(
@@ -202,6 +207,8 @@ def discrete_actions(draw: st.DrawFn, space: spaces.Discrete) -> Any:
     return str(value)
 
 
+# The batch check's cast of a huge float to int64 warns; the verdict is what is compared here.
+@pytest.mark.filterwarnings("ignore::RuntimeWarning")
 @_SETTINGS
 @given(data=st.data(), n=st.integers(1, 5), start=_STARTS)
 def test_discrete_quick_check_is_the_batch_check(data: st.DataObject, n: int, start: int):
@@ -215,29 +222,36 @@ def test_discrete_quick_check_is_the_batch_check(data: st.DataObject, n: int, st
     _assert_batch_agrees(store, np.array([action], dtype=object))
 
 
-# ------------------------------------------------------------------ known disagreements
+# ------------------------------------------------------------------ odd inputs
 _BOX01 = spaces.Box(0.0, 1.0, (1,), np.float32)
+_NARROW_FAR = spaces.Box(np.float32(1e6), np.float32(1e6 + 0.0625), (1,), np.float32)
+_OVERFLOWING = spaces.Box(np.float32(-3e38), np.float32(3e38), (1,), np.float32)
+_ZERO_WIDTH = spaces.Box(np.array([0.0, -1.0], np.float32), np.array([0.0, 1.0], np.float32))
+_SUBNORMAL = spaces.Box(0.0, 2e-309, (1,), np.float64)  # 1 / scale overflows
 
 
+@pytest.mark.filterwarnings("error::RuntimeWarning")
 @pytest.mark.parametrize(
     ("space", "action"),
     [
-        # The edge of the tolerance, which the batch check's roundings refuse here.
+        # The edge of the tolerance, 1 + 1e-5, and one ulp past it.
         (_BOX01, np.array([1.00001])),
+        (_BOX01, np.array([math.nextafter(1.00001, 2.0)])),
         (spaces.Box(36.455776, 36.458702, (1,), np.float32), np.array([36.45871208740235])),
-        # Its centre rounds to its low end, so the batch check refuses the high bound itself.
-        (
-            spaces.Box(np.float32(1e6), np.float32(1e6 + 0.0625), (1,), np.float32),
-            np.array([1e6 + 0.0625], np.float32),
-        ),
-        # Its width overflows: the batch check takes every finite value but not inf.
-        (spaces.Box(np.float32(-3e38), np.float32(3e38), (1,), np.float32), np.array([np.inf])),
-        # Zero width: the batch check refuses the bound itself.
-        (spaces.Box(np.array([0.0, -1.0]), np.array([0.0, 1.0])), np.array([0.0, 0.0])),
-        # 1 / scale overflows: the batch check refuses the centre, accepts its neighbours.
-        (spaces.Box(0.0, 2e-309, (1,), np.float64), np.array([1e-309])),
-        (spaces.Box(0.0, 2e-309, (1,), np.float64), np.array([0.0])),
-        # The batch check's bound test in float128 arithmetic moves the tolerance's edge.
+        # A narrow box whose float32 centre rounds onto its low end.
+        (_NARROW_FAR, np.array([1e6 + 0.0625], np.float32)),
+        (_NARROW_FAR, np.array([1e6 + 0.0625 + 2e-5])),
+        # Its width overflows float32.
+        (_OVERFLOWING, np.array([np.inf])),
+        (_OVERFLOWING, np.array([1e300])),
+        (_OVERFLOWING, np.array([3e38], np.float32)),
+        # Zero width, and a width whose reciprocal overflows.
+        (_ZERO_WIDTH, np.array([0.0, 0.0])),
+        (_ZERO_WIDTH, np.array([5.0, 0.0])),
+        (_SUBNORMAL, np.array([1e-309])),
+        (_SUBNORMAL, np.array([0.0])),
+        (_SUBNORMAL, np.array([5.0])),
+        # longdouble goes to the batch check, which compares it exactly.
         (spaces.Box(-0.4, 0.4, (1,), np.float32), np.array([0.40001000596046454], np.longdouble)),
         # np.timedelta64 is an np.integer, but no integer dtype to the batch check.
         (spaces.Discrete(3), np.timedelta64(1)),
@@ -262,11 +276,34 @@ def test_valid_box_actions_take_the_quick_way(dtype: Any, monkeypatch) -> None:
     store = _store(box)
     _no_batch_check(store, monkeypatch)
     over = np.nextafter(box.high, np.float32(np.inf))  # one float32 ulp beyond the bounds
-    for values in (box.low, box.high, (box.low + box.high) / 2, over, box.high + 4e-6):
+    edge = box.high.astype(np.float64) + 1e-5  # the tolerance's edge (tol = 1e-5 here)
+    for values in (box.low, box.high, (box.low + box.high) / 2, over, box.high + 4e-6, edge):
         action = np.asarray(values, dtype)
+        if dtype is np.float32 and values is edge:
+            continue  # float32 rounds the edge past it
         store.check_action(action)
         store.check_action(action[None], batch_of_one=True)
         store.check_actions_of_one(action[None])
+
+
+@pytest.mark.parametrize(
+    ("space", "values"),
+    [
+        (_NARROW_FAR, [1e6, 1e6 + 0.0625, 1e6 + 0.0625 + 1e-5]),
+        (_OVERFLOWING, [-3e38, 3e38, 0.0]),
+        (_ZERO_WIDTH, [[0.0, 0.0], [1e-5, -1.0], [-1e-5, 1.0]]),
+        (_SUBNORMAL, [0.0, 1e-309, 2e-309, 1e-5]),
+    ],
+)
+def test_valid_actions_of_odd_boxes_take_the_quick_way(
+    space: spaces.Box, values: list[Any], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    store = _store(space)
+    _no_batch_check(store, monkeypatch)
+    for value in values:
+        action = np.asarray(value, np.float64).reshape(space.shape)
+        store.check_action(action)
+        store.check_action(action[None], batch_of_one=True)
 
 
 def test_valid_discrete_actions_take_the_quick_way(monkeypatch) -> None:
