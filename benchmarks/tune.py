@@ -34,7 +34,7 @@ from dataclasses import asdict, dataclass, field
 from typing import Any
 
 from benchmarks.report import load_run
-from benchmarks.run import Job, run_job
+from benchmarks.run import REPO_ROOT, Job, run_job
 from benchmarks.suites import (
     TUNED_DIR,
     EnvSpec,
@@ -389,6 +389,28 @@ def _ensure_sqlite_dir(storage: str) -> None:
             os.makedirs(folder, exist_ok=True)
 
 
+_DATA = (":(exclude)benchmarks/tuned", ":(exclude)benchmarks/results")  # written by the runs
+
+
+def code_version(root: str = REPO_ROOT) -> str:
+    """The commit the trial's scripts ran from, ``+dirty`` when tracked files other than the
+    results and studies differ from it (``unknown`` outside a git checkout): a study can span
+    commits, and the reader should see which trials ran on which code."""
+    import subprocess
+
+    try:
+        head = subprocess.run(
+            ["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True, check=True
+        ).stdout.strip()
+        dirty = subprocess.run(
+            ["git", "status", "--porcelain", "--untracked-files=no", "--", ".", *_DATA],
+            cwd=root, capture_output=True, text=True, check=True,
+        ).stdout.strip()  # fmt: skip
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+    return head + ("+dirty" if dirty else "")
+
+
 def tune(
     settings: StudySettings,
     trials: int,
@@ -421,6 +443,7 @@ def tune(
         start = time.time()
         result = run_trial(config, n_jobs, runner)
         trial.set_user_attr("flags", flags)
+        trial.set_user_attr("code", code_version())
         trial.set_user_attr("auc", {str(k): v for k, v in result.auc.items()})
         trial.set_user_attr("seconds", {str(k): v for k, v in result.seconds.items()})
         trial.set_user_attr("wall_seconds", round(time.time() - start, 1))

@@ -35,6 +35,7 @@ def test_tiny_study_resumes_refuses_report_seeds_and_exports(tmp_path, capsys) -
     config = json.loads((tmp_path / "runs/CartPole-v1/dqn/trial2/seed100/config.json").read_text())
     assert config["seed"] == 100 and config["cbd"] is False and config["total_timesteps"] == 300
     assert config["learning_rate"] == study.trials[2].user_attrs["flags"]["learning-rate"]
+    assert study.trials[2].user_attrs["code"] == tune.code_version()  # the commit it ran on
     # Report seeds are refused, and a study keeps its settings.
     with pytest.raises(SystemExit):
         tune.main([*base[:-8], "--seed", "5", "--trials", "1"])
@@ -159,3 +160,27 @@ def test_fair_suites_follow_the_protocol() -> None:
         tune.check_seeds(plan.seeds)
         budget = plan.total_timesteps or suites.get_suite(plan.suite).envs[0].total_timesteps
         assert budget // (plan.eval_every or budget // 10) >= 5
+
+
+def test_code_version_names_the_commit_and_a_dirty_tree(tmp_path) -> None:
+    import subprocess
+
+    def git(*args: str) -> None:
+        subprocess.run(["git", *args], cwd=tmp_path, check=True, capture_output=True)
+
+    assert tune.code_version(str(tmp_path)) == "unknown"
+    git("init", "-q")
+    (tmp_path / "script.py").write_text("x = 1\n")
+    (tmp_path / "benchmarks" / "tuned").mkdir(parents=True)
+    (tmp_path / "benchmarks" / "tuned" / "studies.db").write_text("a")
+    git("add", ".")
+    git("-c", "user.email=t@t", "-c", "user.name=t", "commit", "-q", "-m", "c")
+    head = subprocess.run(
+        ["git", "rev-parse", "HEAD"], cwd=tmp_path, capture_output=True, text=True, check=True
+    ).stdout.strip()
+    assert tune.code_version(str(tmp_path)) == head
+    (tmp_path / "benchmarks" / "tuned" / "studies.db").write_text("b")  # data, not code
+    (tmp_path / "new_untracked.py").write_text("")
+    assert tune.code_version(str(tmp_path)) == head
+    (tmp_path / "script.py").write_text("x = 2\n")
+    assert tune.code_version(str(tmp_path)) == head + "+dirty"
