@@ -51,6 +51,12 @@ class OnlineKMeans:
         self.centroids: np.ndarray | None = None
         self.weights = np.zeros(self.n_categories, dtype=np.float64)
         self.n_fits = 0
+        # Imported with the first k-means, not with the package: scikit-learn takes about a second
+        # to import, which a run without CBD should not pay, and a run with CBD should pay before
+        # its training loop starts rather than at the first fit inside it.
+        from sklearn.cluster import MiniBatchKMeans
+
+        self._minibatch_kmeans = MiniBatchKMeans
 
     @property
     def fitted(self) -> bool:
@@ -95,11 +101,7 @@ class OnlineKMeans:
             pad = np.repeat(unique[:1], self.n_categories - len(unique), axis=0)
             centroids = np.concatenate([unique, pad], axis=0)
         else:
-            # Imported here: scikit-learn's import takes about a second, and a run without
-            # CBD, or a store that never fits, should not pay it.
-            from sklearn.cluster import MiniBatchKMeans
-
-            km = MiniBatchKMeans(
+            km = self._minibatch_kmeans(
                 n_clusters=self.n_categories,
                 n_init=3,
                 random_state=self.seed,

@@ -1,4 +1,5 @@
-"""Start-up: scikit-learn (about a second to import) loads only when a store first fits."""
+"""Start-up: scikit-learn (about a second to import) loads with the first store, not the package:
+a run without CBD never pays it, and a run with CBD pays it before its training loop."""
 
 from __future__ import annotations
 
@@ -13,8 +14,9 @@ from cbd_wrappers import BeliefStore
 from gymnasium import spaces
 before = "sklearn" in sys.modules
 store = BeliefStore(spaces.Box(-1, 1, (3,)), spaces.Discrete(2), n_categories=2, warmup=8, seed=0)
+built = "sklearn" in sys.modules
 store.observe(np.random.default_rng(0).uniform(-1, 1, (8, 3)), np.zeros(8, dtype=np.int64))
-print(before, "sklearn" in sys.modules, store.categories_used > 0)
+print(before, built, store.categories_used > 0)
 """
 
 
