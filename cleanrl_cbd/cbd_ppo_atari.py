@@ -355,8 +355,9 @@ def main(args: Args) -> dict[str, Any]:
             obs[step] = next_obs
             timer.start()
             log_prior = log_uniform
-            if store is not None:
-                log_prior = store.prior_torch(store.categorize(next_obs_np), device).log()
+            if store is not None:  # categorised once: the prior's category is the one credited
+                z, k = store.encode(next_obs_np)
+                log_prior = store.prior_torch(np.maximum(k, 0), device).log()  # -1: not fit yet
             timer.lap("categorize")
 
             # ALGO LOGIC: act with b_old = (1 - β) π_old + β P_k and keep log b_old(a)
@@ -371,7 +372,7 @@ def main(args: Args) -> dict[str, Any]:
             action_np = action.cpu().numpy()
             timer.lap("act")
             if store is not None:  # credit the executed action to the state it is taken in
-                store.observe(next_obs_np, action_np)
+                store.credit(z, store.check_actions(action_np, args.num_envs), k)
             timer.lap("observe")
 
             # TRY NOT TO MODIFY: execute the game and log data.

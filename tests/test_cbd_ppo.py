@@ -356,3 +356,25 @@ def test_smoke_paper_games(tmp_path: Path, game: str) -> None:
 def test_capture_video(tmp_path: Path) -> None:
     out = ppo.main(tiny_args(tmp_path, "video", capture_video=True))
     assert list(Path(out["run_dir"]).rglob("*.mp4"))
+
+
+def test_each_rollout_observation_is_featurised_once(tmp_path: Path, monkeypatch) -> None:
+    """The category that gives the prior is the one credited: one pass through the featuriser per
+    rollout step (evaluation and the update's own lookups come on top), none at the credit."""
+    from cbd_wrappers.features import PixelFeaturizer
+
+    calls = {"rows": 0}
+    pre = PixelFeaturizer.pre
+
+    def counting(self, obs):
+        calls["rows"] += len(obs)
+        return pre(self, obs)
+
+    monkeypatch.setattr(PixelFeaturizer, "pre", counting)
+    monkeypatch.setattr(
+        BeliefStore, "observe", lambda *a, **k: pytest.fail("rollouts credit through credit()")
+    )
+    out = ppo.main(tiny_args(tmp_path, "once", eval_episodes=0))
+    assert out["store"].n_observed == 64
+    # 64 rollout rows, plus the bootstrap value's prior of the last observations per iteration
+    assert calls["rows"] <= 64 + 2 * 2, calls
