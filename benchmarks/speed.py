@@ -3,9 +3,10 @@
 Every configuration is a subprocess: a script of ``cleanrl_cbd/`` (``--cbd`` / ``--no-cbd``), the
 same algorithm in Stable-Baselines3 (``python -m benchmarks.speed --sb3-child SPEC``, the same
 venv) or CleanRL's own script through ``../shared/anchors/cleanrl/run.sh`` (its own Gymnasium-0.29
-venv, built on first use). Runs are interleaved (one round over all configurations per repeat),
-never in parallel, with the user's environment variables untouched (no thread pinning). Each run
-writes into a temporary ``--output-dir`` that is removed afterwards.
+venv, built on first use). Runs are interleaved (one round over all configurations per repeat,
+every other round in reverse order), never in parallel, with the user's environment variables
+untouched (no thread pinning). Each run writes into a temporary ``--output-dir`` that is removed
+afterwards.
 
 Two speeds are kept per run: the program's own SPS (the scripts' ``charts/SPS``, training steps
 per second of the training loop without evaluation; CleanRL's last ``SPS: N``; SB3's steps over
@@ -667,7 +668,8 @@ def render_markdown(data: dict[str, Any]) -> str:
         f"{m['stable-baselines3']}; load average before the runs {m['load_average']} (1, 5, 15 "
         "min; other work on the machine slows every number)",
         f"- Repeats: {data['repeats']}, interleaved (one round over every configuration per "
-        "repeat), one process at a time, default environment variables (no thread pinning).",
+        "repeat, every other round in reverse order), one process at a time, default "
+        "environment variables (no thread pinning).",
         "- **SPS** is each program's own: the scripts' `charts/SPS` (training loop, evaluation "
         "excluded), CleanRL's last `SPS: N`, SB3's steps over the seconds of `learn()`. "
         "**Ratios use the median SPS**; *wall* is the whole process (start-up, imports and final "
@@ -750,17 +752,27 @@ def write_outputs(data: dict[str, Any], out: str) -> str:
 
 
 # ---------------------------------------------------------------------------- main
+def round_order(configs: Sequence[Config], r: int) -> list[Config]:
+    """Round ``r``'s order: as listed in even rounds, reversed in odd ones. A run's speed depends
+    on what ran just before it (a MuJoCo or Atari run leaves caches and the host's scheduler in
+    another state than a CartPole run), so a fixed order would put the same configuration in the
+    same place every round; reversing every other round balances the places of the
+    configurations compared in a ratio, which sit next to each other."""
+    return list(configs) if r % 2 == 0 else list(reversed(configs))
+
+
 def run_benchmark(
     configs: Sequence[Config],
     repeats: int,
     timeout: float,
     cleanrl_run: str = CLEANRL_RUN,
 ) -> list[Measurement]:
-    """``repeats`` rounds, each running every configuration once, in order, one at a time."""
+    """``repeats`` rounds, each running every configuration once, one at a time (see
+    :func:`round_order`)."""
     runs = []
     total = repeats * len(configs)
     for r in range(repeats):
-        for c in configs:
+        for c in round_order(configs, r):
             m, tail = measure(c, r, timeout, cleanrl_run)
             runs.append(m)
             state = f"SPS {_num(m.sps)}, wall {m.wall_s:.1f}s" if m.ok else f"FAILED ({m.error})"

@@ -149,3 +149,19 @@ def test_quick_run_of_every_configuration(tmp_path) -> None:
     raw = json.loads((tmp_path / "speed.json").read_text())
     assert all(run["ok"] for run in raw["runs"])
     assert raw["main_job"]["median_wall_s"] > 0
+
+
+def test_every_other_round_runs_in_reverse(monkeypatch) -> None:
+    configs = speed.select(speed.all_configs(quick=True), ["dqn-cleanrl"])
+    seen: list[tuple[int, str]] = []
+
+    def fake(config, repeat, timeout, cleanrl_run):
+        seen.append((repeat, config.name))
+        return Measurement(config.name, repeat, True, 1.0, 100.0), ""
+
+    monkeypatch.setattr(speed, "measure", fake)
+    runs = speed.run_benchmark(configs, repeats=3, timeout=1.0)
+    names = [c.name for c in configs]
+    assert len(names) == 4 and len(runs) == 12
+    rounds = [[n for r, n in seen if r == k] for k in range(3)]
+    assert rounds == [names, names[::-1], names]
