@@ -205,7 +205,8 @@ def gaussian_preference(
     """Eqs. 15-16 in pre-squash space: (μ_b, log σ_b) of the moment blend of π and N(μ_k, σ²_k).
 
     The prior is a constant of the loss (detached): gradients reach μ_π and σ_π only. β = 0
-    returns ``mean_pi`` and ``log_std_pi`` bit for bit.
+    returns ``mean_pi`` and ``log_std_pi`` bit for bit, and β = 1 the belief's mean and log σ_k
+    (per row too).
 
     Example:
         >>> import torch
@@ -217,16 +218,19 @@ def gaussian_preference(
     b = _beta_column(beta, mean_pi)
     if isinstance(b, float) and b == 0.0:
         return mean_pi, log_std_pi.clamp_min(LOG_STD_FLOOR)
-    prior_mean = prior_mean.detach().to(mean_pi.dtype)
-    prior_var = prior_var.detach().to(mean_pi.dtype)
-    mean = mean_pi + b * (prior_mean - mean_pi)
-    # σ²_b/σ²_π; kept positive so that a zero belief variance at β = 1 cannot give log 0.
-    ratio = (1 - b) + b * prior_var * torch.exp(-2 * log_std_pi)
-    log_std = log_std_pi + 0.5 * torch.log(ratio.clamp_min(1e-30))
-    if not isinstance(b, float) or b == 1.0:  # β = 1 rows are the belief exactly
-        is_one = torch.as_tensor(b, device=mean_pi.device) == 1
-        mean = torch.where(is_one, prior_mean, mean)
-        log_std = torch.where(is_one, 0.5 * torch.log(prior_var.clamp_min(1e-30)), log_std)
+    if prior_mean.requires_grad or prior_var.requires_grad:
+        prior_mean, prior_var = prior_mean.detach(), prior_var.detach()
+    dtype = mean_pi.dtype
+    if prior_mean.dtype != dtype or prior_var.dtype != dtype:
+        prior_mean, prior_var = prior_mean.to(dtype), prior_var.to(dtype)
+    # torch.lerp is exact at both ends, so β = 1 rows are the belief itself. SAC and CBDSAC call
+    # this several times per update: seven tensor ops (and their backward) instead of fifteen.
+    mean = torch.lerp(mean_pi, prior_mean, b)
+    var = torch.lerp(torch.exp(2 * log_std_pi), prior_var, b)
+    # Floored so that a zero belief variance at β = 1 cannot give log 0.
+    log_std = 0.5 * torch.log(var.clamp_min(1e-30))
+    if not isinstance(b, float):  # per-row β: its zero rows are the policy's log σ bit for bit
+        log_std = torch.where(b == 0, log_std_pi, log_std)
     return mean, log_std.clamp_min(LOG_STD_FLOOR)
 
 

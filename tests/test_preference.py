@@ -239,3 +239,20 @@ def test_entropy_is_bounded(case: tuple[torch.Tensor, torch.Tensor, torch.Tensor
     pi, prior, beta = case
     h = categorical_entropy(mixture_log_probs(pi.log(), prior.log(), beta))
     assert bool((h >= -1e-12).all()) and bool((h <= math.log(pi.shape[1]) + 1e-9).all())
+
+
+def test_gaussian_blend_per_row_beta_is_exact_at_both_ends() -> None:
+    g = torch.Generator().manual_seed(3)
+    mean_pi, log_std_pi = torch.randn(6, 3, generator=g), torch.randn(6, 3, generator=g)
+    prior_mean, prior_var = torch.randn(6, 3, generator=g), torch.rand(6, 3, generator=g) + 0.1
+    beta = torch.tensor([0.0, 1.0, 0.5, 0.0, 1.0, 0.25])
+    mean, log_std = gaussian_preference(mean_pi, log_std_pi, prior_mean, prior_var, beta)
+    zero, one = beta == 0, beta == 1
+    assert torch.equal(mean[zero], mean_pi[zero]) and torch.equal(log_std[zero], log_std_pi[zero])
+    assert torch.equal(mean[one], prior_mean[one])
+    assert torch.equal(log_std[one], 0.5 * torch.log(prior_var[one]))
+    # the middle rows by hand: μ = (1 − β)μ_π + βμ_k, σ² = (1 − β)σ²_π + βσ²_k
+    b = beta[2:3, None]
+    var = (1 - b) * torch.exp(2 * log_std_pi[2:3]) + b * prior_var[2:3]
+    torch.testing.assert_close(mean[2:3], (1 - b) * mean_pi[2:3] + b * prior_mean[2:3])
+    torch.testing.assert_close(log_std[2:3], 0.5 * torch.log(var))
