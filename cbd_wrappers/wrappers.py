@@ -8,6 +8,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium.vector import AutoresetMode, VectorEnv, VectorWrapper
 
+from cbd_wrappers.pair_rows import PairRows
 from cbd_wrappers.schedules import ConstantSchedule, Schedule, as_schedule
 from cbd_wrappers.store import BeliefStore
 
@@ -21,109 +22,18 @@ def _make_rng(seed: int | None) -> np.random.Generator:
     )
 
 
-class _PairRows:
-    """Executed pairs waiting to be credited in one batched :meth:`BeliefStore.credit`.
-
-    Each row holds what the store's :meth:`~BeliefStore.encode` gave for an observation (its
-    featuriser input ``z`` and its category) and, once the env has stepped, the action executed
-    in it. The observation is copied in when it is categorised, so an env that reuses its
-    observation buffer is fine, and nothing is categorised again at the credit. Crediting pairs
-    one at a time costs a dozen small numpy calls per step; batching them makes the wrapper's
-    cost per step a categorisation and a lookup. The beliefs lag by at most ``flush_every``
-    pairs, which is harmless for learning; :meth:`flush` credits them now.
-
-    Rows ``[0, n)`` are complete pairs; rows ``[n, n + width)`` are the current observations,
-    still waiting for their actions. Memory is fixed: ``flush_every + width`` rows.
-    """
-
-    def __init__(self, store: BeliefStore, flush_every: int, width: int = 1) -> None:
-        if int(flush_every) < 1:
-            raise ValueError(f"flush_every must be >= 1, got {flush_every}")
-        self.store = store
-        self.flush_every = int(flush_every)
-        self.width = int(width)
-        self.z: np.ndarray | None = None
-        self.actions: np.ndarray | None = None
-        self.k = np.zeros(self.flush_every + self.width, dtype=np.int64)
-        self.n = 0
-        store.attach(self)
-
-    def observe(self, z: np.ndarray, k: np.ndarray, rows: np.ndarray | None = None) -> None:
-        """Put the current observations (all of them, or those of the env indices ``rows``)."""
-        if self.z is None:
-            self.z = np.empty((self.flush_every + self.width, *z.shape[1:]), z.dtype)
-        start, stop = self.n, self.n + self.width
-        if rows is None:
-            self.z[start:stop] = z
-            self.k[start:stop] = k
-        else:
-            self.z[start + rows] = z
-            self.k[start + rows] = k
-
-    def observe_one(self, z: np.ndarray, k: int) -> None:
-        """:meth:`observe` for one env (``width == 1``): its row ``z`` (unbatched) and category."""
-        rows = self.z
-        if rows is None:
-            rows = self.z = np.empty((self.flush_every + 1, *z.shape), z.dtype)
-        n = self.n
-        rows[n] = z
-        self.k[n] = k
-
-    def current_categories(self) -> np.ndarray:
-        """(width,) int64 reported categories of the current observations (0 before a fit)."""
-        return np.maximum(self.k[self.n : self.n + self.width], 0)
-
-    def act(self, actions: np.ndarray, credited: np.ndarray | None = None) -> None:
-        """Complete the current rows (or the ``credited`` ones) with their executed actions."""
-        n, width = self.n, self.width
-        if self.actions is None:
-            a = np.asarray(actions)
-            self.actions = np.empty((self.flush_every + width, *a.shape[1:]), a.dtype)
-        if credited is None:
-            self.actions[n : n + width] = actions
-            self.n = n + width
-        else:
-            m = int(credited.sum())
-            assert self.z is not None
-            self.z[n : n + m] = self.z[n : n + width][credited]
-            self.k[n : n + m] = self.k[n : n + width][credited]
-            self.actions[n : n + m] = np.asarray(actions)[credited]
-            self.n = n + m
-        if self.n >= self.flush_every:
-            self._drain(keep_current=False)  # the current observations were just completed
-
-    def act_one(self, action: Any) -> None:
-        """:meth:`act` for one env (``width == 1``) and one unbatched action."""
-        n = self.n
-        actions = self.actions
-        if actions is None:
-            a = np.asarray(action)
-            actions = self.actions = np.empty((self.flush_every + 1, *a.shape), a.dtype)
-        actions[n] = action
-        self.n = n + 1
-        if n + 1 >= self.flush_every:
-            self._drain(keep_current=False)
-
-    def flush(self) -> None:
-        """Credit the complete pairs now; the current observations stay."""
-        self._drain(keep_current=True)
-
-    def _drain(self, keep_current: bool) -> None:
-        n = self.n
-        if not n:
-            return
-        assert self.z is not None and self.actions is not None
-        self.n = 0
-        try:
-            self.store.credit(self.z[:n], self.actions[:n], self.k[:n])
-        finally:
-            if keep_current:  # they move to the front (numpy copes with the overlap)
-                width = self.width
-                self.z[:width] = self.z[n : n + width]
-                self.k[:width] = self.k[n : n + width]
-
-    def __len__(self) -> int:
-        return self.n
+def _check_report(report: bool, blend_actions: bool, store: BeliefStore) -> bool:
+    """The wrappers' ``report`` flag, refused where per-step categories are needed."""
+    if report:
+        return True
+    if blend_actions:
+        raise ValueError("blend_actions=True draws from each step's category: it needs report=True")
+    if store._custom_featurizer:
+        raise ValueError(
+            "report=False holds observations in an array until they are credited: it needs an "
+            "array observation space, not a custom featurizer's"
+        )
+    return False
 
 
 class CBDBeliefWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
@@ -141,6 +51,11 @@ class CBDBeliefWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
       replaced by a draw from the current category's prior. For discrete actions this samples
       exactly from ``b = (1-β)π + βP_k``. ``info["cbd"]["action"]`` is what was executed: train
       on that.
+    * ``report=False``, for a learner that needs the beliefs only (it looks up priors itself):
+      no ``info["cbd"]``, and the observations wait uncategorised in the batch, to be validated
+      and categorised in one call when their pairs are credited. The store learns the same
+      categories and beliefs; a bad observation raises at that credit instead of at its step.
+      Array observations only, and no ``blend_actions`` (it needs each step's category).
 
     The store is the public attribute ``store``. It is built from the env's spaces (with
     ``store_kwargs``) when none is passed, and may be shared by several wrappers and a learner.
@@ -168,6 +83,7 @@ class CBDBeliefWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         blend_actions: bool = False,
         seed: int | None = None,
         flush_every: int = 256,
+        report: bool = True,
         **store_kwargs: Any,
     ) -> None:
         gym.utils.RecordConstructorArgs.__init__(
@@ -177,6 +93,7 @@ class CBDBeliefWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
             blend_actions=blend_actions,
             seed=seed,
             flush_every=flush_every,
+            report=report,
             **store_kwargs,
         )
         gym.Wrapper.__init__(self, env)
@@ -195,7 +112,9 @@ class CBDBeliefWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         self._rng = _make_rng(seed)
         self._has_obs = False
         self._category = 0
-        self._rows = _PairRows(self.store, flush_every)
+        self.report = _check_report(report, self.blend_actions, self.store)
+        self._rows = PairRows(self.store, flush_every, raw=not self.report)
+        self._obs_shape = self.store._obs_shape
 
     @property
     def beta(self) -> float:
@@ -217,6 +136,10 @@ class CBDBeliefWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         obs, info = self.env.reset(seed=seed, options=options)
         if seed is not None:
             self._rng = _make_rng(seed)
+        if not self.report:
+            self._put_raw(obs)
+            self._has_obs = True
+            return obs, info
         self._category = self._categorize(obs)
         self._has_obs = True
         info = dict(info)
@@ -247,6 +170,9 @@ class CBDBeliefWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         if not store.frozen:
             rows.act_one(executed)  # completes the pair of the previous observation
             self.num_steps += 1
+        if not self.report:
+            self._put_raw(obs)
+            return obs, reward, terminated, truncated, info
         # rows.observe_one(*store.encode_one(obs)), written out: this is the per-step hot path.
         z, category = store.encode_one(obs)
         n = rows.n
@@ -264,6 +190,21 @@ class CBDBeliefWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
             "blended": blended,
         }
         return obs, reward, terminated, truncated, info
+
+    def _put_raw(self, obs: Any) -> None:
+        """``report=False``: ``obs`` waits in the batch as it is (its layout checked here)."""
+        rows = self._rows
+        z = rows.z
+        if z is not None and type(obs) is np.ndarray and obs.shape == self._obs_shape:
+            if obs.dtype == z.dtype:
+                z[rows.n] = obs
+                return
+        x = np.asarray(obs)[None]
+        self.store._check_layout(x)
+        if z is None:
+            rows.observe_raw(x)
+        else:
+            z[rows.n] = x[0]
 
     def _categorize(self, obs: Any) -> int:
         """Validate and categorise ``obs`` once; its row waits in the batch for its action."""
@@ -283,6 +224,8 @@ class CBDBeliefVectorWrapper(VectorWrapper):
       discrete actions, or ``prior_mean`` and ``prior_var``, each (N, D) in pre-squash space, for
       Box actions; ``beta`` (N,); ``action`` holds the executed actions; ``blended`` and
       ``credited`` (N,) say which were drawn from the prior and which were fed to the store.
+    * ``report=False``: no ``info["cbd"]``; the observations are validated and categorised in
+      one batch when their pairs are credited (see :class:`CBDBeliefWrapper`).
     * Pairs are credited in batches of at least ``flush_every`` (see :meth:`flush`).
     * β advances by the number of credited env steps, like CleanRL's ``global_step``.
     * The store lives in this (main) process, so ``AsyncVectorEnv`` works as well as
@@ -306,6 +249,7 @@ class CBDBeliefVectorWrapper(VectorWrapper):
         blend_actions: bool = False,
         seed: int | None = None,
         flush_every: int = 256,
+        report: bool = True,
         **store_kwargs: Any,
     ) -> None:
         super().__init__(env)
@@ -321,7 +265,8 @@ class CBDBeliefVectorWrapper(VectorWrapper):
         )
         self.num_steps = 0
         self._rng = _make_rng(seed)
-        self._rows = _PairRows(self.store, flush_every, width=self.num_envs)
+        self.report = _check_report(report, self.blend_actions, self.store)
+        self._rows = PairRows(self.store, flush_every, width=self.num_envs, raw=not self.report)
         self._has_obs = False
         self._categories = np.zeros(self.num_envs, dtype=np.int64)
         self._resetting = np.zeros(self.num_envs, dtype=bool)
@@ -340,6 +285,7 @@ class CBDBeliefVectorWrapper(VectorWrapper):
         # path: the same checks and numbers as the batch of one, without the batch bookkeeping.
         self._one = self.num_envs == 1
         self._one_obs_shape = (1, *self.store._obs_shape)
+        self._batch_obs_shape = (self.num_envs, *self.store._obs_shape)
 
     @property
     def beta(self) -> float:
@@ -362,6 +308,17 @@ class CBDBeliefVectorWrapper(VectorWrapper):
         if seed is not None:
             self._rng = _make_rng(seed if isinstance(seed, int) else int(seed[0]))
         mask = None if options is None else options.get("reset_mask")
+        if not self.report:
+            if mask is None or not self._has_obs:
+                self._put_raw(obs)
+                self._resetting[:] = False
+            else:
+                mask = np.asarray(mask, dtype=bool)
+                self.store._check_layout(obs)
+                self._rows.observe_raw(np.asarray(obs)[mask], rows=np.flatnonzero(mask))
+                self._resetting[mask] = False
+            self._has_obs = True
+            return obs, info
         if mask is None or not self._has_obs:
             self._rows.observe(*self.store.encode(obs))
             self._resetting[:] = False
@@ -381,6 +338,8 @@ class CBDBeliefVectorWrapper(VectorWrapper):
     def step(self, actions: Any) -> tuple[Any, Any, Any, Any, dict[str, Any]]:
         if not self._has_obs:
             raise gym.error.ResetNeeded("call reset() before step()")
+        if not self.report:
+            return self._step_unreported(actions)
         n_envs = self.num_envs
         executed = np.array(actions, copy=True)
         blended = self._all_false.copy()
@@ -426,6 +385,50 @@ class CBDBeliefVectorWrapper(VectorWrapper):
             self._categories = rows.current_categories()
         self._add_cbd_info(info, executed, blended, credited)
         return obs, reward, terminated, truncated, info
+
+    def _step_unreported(self, actions: Any) -> tuple[Any, Any, Any, Any, dict[str, Any]]:
+        """``step`` with ``report=False``: the action check, the env step and the batch's rows
+        (the same credit as ``step``'s), and no categorisation or info until the credit."""
+        store, rows, n_envs = self.store, self._rows, self.num_envs
+        executed = actions if type(actions) is np.ndarray else np.asarray(actions)
+        if self._one:
+            store.check_action(executed, batch_of_one=True)
+        else:
+            store.check_actions(executed, n_envs)
+        obs, reward, terminated, truncated, info = self.env.step(executed)
+        next_step, resetting = self._next_step, self._resetting
+        if not store.frozen:
+            if self._one:
+                if not (next_step and resetting[0]):
+                    rows.act_one(executed[0])
+                    self.num_steps += 1
+            else:
+                credited = ~resetting if next_step else None
+                n_credited = n_envs if credited is None else int(credited.sum())
+                if n_credited:
+                    rows.act(executed, None if n_credited == n_envs else credited)
+                    self.num_steps += n_credited
+        if next_step:
+            self._resetting = np.logical_or(terminated, truncated)
+        self._put_raw(obs)
+        return obs, reward, terminated, truncated, info
+
+    def _put_raw(self, obs: Any) -> None:
+        """``report=False``: the batch's observations wait in the rows as they are."""
+        rows = self._rows
+        z = rows.z
+        if z is not None and type(obs) is np.ndarray and obs.dtype == z.dtype:
+            if self._one and obs.shape == self._one_obs_shape:
+                z[rows.n] = obs[0]
+                return
+            if obs.shape == self._batch_obs_shape:
+                rows.observe_raw(obs)
+                return
+        x = np.asarray(obs)
+        self.store._check_layout(x)
+        if len(x) != self.num_envs:
+            raise ValueError(f"expected {self.num_envs} observations, one per env, got {len(x)}")
+        rows.observe_raw(x)
 
     def _add_cbd_info(
         self, info: dict[str, Any], executed: np.ndarray, blended: np.ndarray, credited: np.ndarray

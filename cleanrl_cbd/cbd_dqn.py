@@ -329,6 +329,7 @@ def main(args: Args) -> dict[str, Any]:
             envs, beta=beta_schedule, n_categories=args.n_categories, warmup=args.cbd_warmup,
             refit_every=args.cbd_refit_every, alpha0=args.cbd_alpha0, decay=args.cbd_decay,
             featurizer="pixels" if pixels else "auto", seed=args.seed, ablation=args.cbd_ablation,
+            report=args.explore == "belief",  # only belief exploration reads info["cbd"]
         )  # fmt: skip
         store = envs.store
     eval_envs = make_vector_env(
@@ -470,7 +471,7 @@ def main(args: Args) -> dict[str, Any]:
             logger.log(global_step, record | {"eval/episodic_return_std": std, "final": final})
 
         if ckpt.due(global_step):
-            prior = info["cbd"]["prior"] if store is not None else None
+            prior = info["cbd"]["prior"] if "cbd" in info else None
             state = dict(global_step=global_step, gradient_steps=n_gradient_steps)
             state |= dict(next_train=next_train, next_eval=next_eval, last_eval=last_eval)
             ckpt.save(global_step, live | state | dict(obs=obs, prior=prior), envs, store)

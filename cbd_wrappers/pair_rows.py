@@ -1,0 +1,157 @@
+"""The executed (observation, action) pairs a belief wrapper holds until it credits them."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from cbd_wrappers.store import BeliefStore
+
+
+class PairRows:
+    """Executed pairs waiting to be credited in one batched :meth:`BeliefStore.credit`.
+
+    Each row holds what the store's :meth:`~BeliefStore.encode` gave for an observation (its
+    featuriser input ``z`` and its category) and, once the env has stepped, the action executed
+    in it. The observation is copied in when it is categorised, so an env that reuses its
+    observation buffer is fine, and nothing is categorised again at the credit. Crediting pairs
+    one at a time costs a dozen small numpy calls per step; batching them makes the wrapper's
+    cost per step a categorisation and a lookup. The beliefs lag by at most ``flush_every``
+    pairs, which is harmless for learning; :meth:`flush` credits them now.
+
+    Rows ``[0, n)`` are complete pairs; rows ``[n, n + width)`` are the current observations,
+    still waiting for their actions. Memory is fixed: ``flush_every + width`` rows.
+
+    ``raw=True`` (the wrappers' ``report=False``): the rows hold the observations themselves,
+    and the credit validates and categorises them in one :meth:`BeliefStore.encode` of the
+    batch. Nothing in the store changes between credits, so these are the categories a
+    per-step encode would have given.
+
+    Example:
+        >>> import gymnasium as gym
+        >>> env = gym.make("CartPole-v1")
+        >>> store = BeliefStore(env.observation_space, env.action_space, n_categories=2, warmup=2)
+        >>> rows = PairRows(store, flush_every=2, raw=True)
+        >>> for action in (0, 1):
+        ...     rows.observe_raw(env.reset(seed=action)[0][None])
+        ...     rows.act_one(action)  # the second completes the batch: it is credited
+        >>> store.n_observed, len(rows)
+        (2, 0)
+    """
+
+    def __init__(
+        self, store: BeliefStore, flush_every: int, width: int = 1, raw: bool = False
+    ) -> None:
+        if int(flush_every) < 1:
+            raise ValueError(f"flush_every must be >= 1, got {flush_every}")
+        self.store = store
+        self.flush_every = int(flush_every)
+        self.width = int(width)
+        self.raw = bool(raw)
+        self.z: np.ndarray | None = None
+        self.actions: np.ndarray | None = None
+        self.k = np.zeros(self.flush_every + self.width, dtype=np.int64)
+        self.n = 0
+        store.attach(self)
+
+    def observe(self, z: np.ndarray, k: np.ndarray, rows: np.ndarray | None = None) -> None:
+        """Put the current observations (all of them, or those of the env indices ``rows``)."""
+        if self.z is None:
+            self.z = np.empty((self.flush_every + self.width, *z.shape[1:]), z.dtype)
+        start, stop = self.n, self.n + self.width
+        if rows is None:
+            self.z[start:stop] = z
+            self.k[start:stop] = k
+        else:
+            self.z[start + rows] = z
+            self.k[start + rows] = k
+
+    def observe_one(self, z: np.ndarray, k: int) -> None:
+        """:meth:`observe` for one env (``width == 1``): its row ``z`` (unbatched) and category."""
+        rows = self.z
+        if rows is None:
+            rows = self.z = np.empty((self.flush_every + 1, *z.shape), z.dtype)
+        n = self.n
+        rows[n] = z
+        self.k[n] = k
+
+    def observe_raw(self, obs: np.ndarray, rows: np.ndarray | None = None) -> None:
+        """:meth:`observe` of ``raw`` rows: the observations, whose layout the caller checked."""
+        if self.z is None:
+            self.z = np.empty((self.flush_every + self.width, *obs.shape[1:]), obs.dtype)
+        start = self.n
+        if rows is None:
+            self.z[start : start + self.width] = obs
+        else:
+            self.z[start + rows] = obs
+
+    def current_categories(self) -> np.ndarray:
+        """(width,) int64 reported categories of the current observations (0 before a fit)."""
+        return np.maximum(self.k[self.n : self.n + self.width], 0)
+
+    def act(self, actions: np.ndarray, credited: np.ndarray | None = None) -> None:
+        """Complete the current rows (or the ``credited`` ones) with their executed actions."""
+        n, width = self.n, self.width
+        if self.actions is None:
+            a = np.asarray(actions)
+            self.actions = np.empty((self.flush_every + width, *a.shape[1:]), a.dtype)
+        if credited is None:
+            self.actions[n : n + width] = actions
+            self.n = n + width
+        else:
+            m = int(credited.sum())
+            assert self.z is not None
+            self.z[n : n + m] = self.z[n : n + width][credited]
+            self.k[n : n + m] = self.k[n : n + width][credited]
+            self.actions[n : n + m] = np.asarray(actions)[credited]
+            self.n = n + m
+        if self.n >= self.flush_every:
+            self._drain(keep_current=False)  # the current observations were just completed
+
+    def act_one(self, action: Any) -> None:
+        """:meth:`act` for one env (``width == 1``) and one unbatched action."""
+        n = self.n
+        actions = self.actions
+        if actions is None:
+            a = np.asarray(action)
+            actions = self.actions = np.empty((self.flush_every + 1, *a.shape), a.dtype)
+        actions[n] = action
+        self.n = n + 1
+        if n + 1 >= self.flush_every:
+            self._drain(keep_current=False)
+
+    def flush(self) -> None:
+        """Credit the complete pairs now; the current observations stay."""
+        self._drain(keep_current=True)
+
+    def _drain(self, keep_current: bool) -> None:
+        n = self.n
+        if not n:
+            return
+        assert self.z is not None and self.actions is not None
+        self.n = 0
+        try:
+            if self.raw:
+                z, k = self._encode_raw(n)
+                self.store.credit(z, self.actions[:n], k)
+            else:
+                self.store.credit(self.z[:n], self.actions[:n], self.k[:n])
+        finally:
+            if keep_current:  # they move to the front (numpy copes with the overlap)
+                width = self.width
+                self.z[:width] = self.z[n : n + width]
+                self.k[:width] = self.k[n : n + width]
+
+    def _encode_raw(self, n: int) -> tuple[np.ndarray, np.ndarray]:
+        assert self.z is not None
+        try:
+            return self.store.encode(self.z[:n])
+        except ValueError as error:  # the store is untouched; these pairs cannot be credited
+            raise ValueError(
+                f"{error} (one of the {n} observations since the last credit: with report=False "
+                "they are validated as a batch when they are credited; those pairs are dropped)"
+            ) from error
+
+    def __len__(self) -> int:
+        return self.n
