@@ -51,7 +51,8 @@ def _steps_per_second(env, actions: np.ndarray, vector: bool) -> float:
     return len(actions) * (env.num_envs if vector else 1) / elapsed
 
 
-def throughput(env_id: str, num_envs: int, steps: int, repeats: int) -> tuple[float, float]:
+def throughput(env_id: str, num_envs: int, steps: int, repeats: int) -> tuple[float, float, float]:
+    """Median steps/s of the raw env, the wrapper, and the wrapper with ``report=False``."""
     vector = num_envs > 1
     make = (
         (lambda: gym.make_vec(env_id, num_envs, vectorization_mode="sync"))
@@ -59,18 +60,21 @@ def throughput(env_id: str, num_envs: int, steps: int, repeats: int) -> tuple[fl
         else (lambda: gym.make(env_id))
     )
     raw = make()
-    wrapped = (CBDBeliefVectorWrapper if vector else CBDBeliefWrapper)(
-        make(), n_categories=16, warmup=1_000, refit_every=10_000, seed=0
-    )
+    wrapper = CBDBeliefVectorWrapper if vector else CBDBeliefWrapper
+    options = dict(n_categories=16, warmup=1_000, refit_every=10_000, seed=0)
+    wrapped = wrapper(make(), **options)
+    unreported = wrapper(make(), report=False, **options)
     space = raw.action_space
     space.seed(0)
     actions = np.array([space.sample() for _ in range(steps)])
-    _steps_per_second(wrapped, actions[: min(steps, 2_000)], vector)  # past warm-up: fitted store
-    raw_sps, wrapped_sps = [], []
+    for env in (wrapped, unreported):  # past warm-up: fitted stores
+        _steps_per_second(env, actions[: min(steps, 2_000)], vector)
+    sps: list[list[float]] = [[], [], []]
     for _ in range(repeats):
-        raw_sps.append(_steps_per_second(raw, actions, vector))
-        wrapped_sps.append(_steps_per_second(wrapped, actions, vector))
-    return float(np.median(raw_sps)), float(np.median(wrapped_sps))
+        for times, env in zip(sps, (raw, wrapped, unreported), strict=True):
+            times.append(_steps_per_second(env, actions, vector))
+    raw_sps, wrapped_sps, unreported_sps = (float(np.median(t)) for t in sps)
+    return raw_sps, wrapped_sps, unreported_sps
 
 
 def _median_seconds(fn: Callable[[], object], repeats: int) -> float:
@@ -393,16 +397,22 @@ def main(argv: list[str] | None = None) -> None:
         f"{' --soak' if args.soak else ''} --repeats {args.repeats}`.\n"
     )
     print("Store: 16 categories, warm-up 1,000, refit every 10,000 (fitted before timing).\n")
-    print("| env | envs | raw steps/s | wrapped steps/s | wrapped ÷ raw |")
-    print("|---|---:|---:|---:|---:|")
+    print(
+        "| env | envs | raw steps/s | wrapped steps/s | wrapped ÷ raw "
+        "| `report=False` steps/s | `report=False` ÷ raw |"
+    )
+    print("|---|---:|---:|---:|---:|---:|---:|")
     for env_id, num_envs, steps in (
         ("CartPole-v1", 1, 20_000),
         ("CartPole-v1", 16, 2_000),
         ("HalfCheetah-v5", 1, 5_000),
         ("HalfCheetah-v5", 16, 500),
     ):
-        raw, wrapped = throughput(env_id, num_envs, steps, args.repeats)
-        print(f"| {env_id} | {num_envs} | {raw:,.0f} | {wrapped:,.0f} | {wrapped / raw:.2f} |")
+        raw, wrapped, lean = throughput(env_id, num_envs, steps, args.repeats)
+        print(
+            f"| {env_id} | {num_envs} | {raw:,.0f} | {wrapped:,.0f} | {wrapped / raw:.2f} "
+            f"| {lean:,.0f} | {lean / raw:.2f} |"
+        )
     batched, loop = lookup_latency()
     print("\n`categorize` + `prior`, batch of 256 17-dim observations, 16 categories (median):\n")
     print("| batched | per-sample loop | speed-up |")

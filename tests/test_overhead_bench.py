@@ -62,3 +62,9 @@ def test_against_prints_the_table(capsys: pytest.CaptureFixture[str]):
     out = capsys.readouterr().out
     assert "this tree against HEAD" in out
     assert "| instant |" in out
+
+
+def test_throughput_times_raw_wrapped_and_unreported() -> None:
+    for num_envs in (1, 3):
+        rates = overhead.throughput("CartPole-v1", num_envs, 300, 1)
+        assert len(rates) == 3 and min(rates) > 0
