@@ -623,11 +623,6 @@ class BeliefStore:
                 return
         self.check_actions(action if batch_of_one else np.asarray(action)[None], 1)
 
-    def check_actions_of_one(self, actions: Any) -> None:
-        """:meth:`check_actions` ``(actions, 1)`` for a batch of one env, with the per-step
-        check's shortcut: ``check_action(actions, batch_of_one=True)``."""
-        self.check_action(actions, batch_of_one=True)
-
     def _internal_unchecked(self, actions: np.ndarray) -> np.ndarray:
         """:meth:`_internal` of env-space actions that were validated already."""
         a = np.asarray(actions)

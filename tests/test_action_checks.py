@@ -44,13 +44,13 @@ def _verdict(check: Any, *args: Any, **kw: Any) -> tuple[str, str] | None:
 
 
 def _assert_agree(store: BeliefStore, action: Any) -> None:
-    """Both forms of the quick check give the batch check's verdict, and change nothing."""
+    """The quick check, unbatched and as a batch of one, gives the batch check's verdict and
+    changes nothing."""
     before = store.state_dict()
     expected = _verdict(store.check_actions, np.asarray(action)[None], 1)
     assert _verdict(store.check_action, action) == expected
     batch = np.asarray(action)[None]
     assert _verdict(store.check_action, batch, batch_of_one=True) == expected
-    assert _verdict(store.check_actions_of_one, batch) == expected
     assert state_equal(before, store.state_dict())
 
 
@@ -58,7 +58,6 @@ def _assert_batch_agrees(store: BeliefStore, batch: Any) -> None:
     """A batch of one that may be malformed: the batch check's verdict on ``batch`` itself."""
     expected = _verdict(store.check_actions, batch, 1)
     assert _verdict(store.check_action, batch, batch_of_one=True) == expected
-    assert _verdict(store.check_actions_of_one, batch) == expected
 
 
 # ------------------------------------------------------------------ Box actions
@@ -283,7 +282,6 @@ def test_valid_box_actions_take_the_quick_way(dtype: Any, monkeypatch) -> None:
             continue  # float32 rounds the edge past it
         store.check_action(action)
         store.check_action(action[None], batch_of_one=True)
-        store.check_actions_of_one(action[None])
 
 
 @pytest.mark.parametrize(
