@@ -606,7 +606,10 @@ def machine_info() -> dict[str, Any]:
             versions[package] = importlib.metadata.version(package)
         except importlib.metadata.PackageNotFoundError:
             versions[package] = "not installed"
+    from benchmarks.tune import code_version
+
     return {
+        "code": code_version(REPO_ROOT),
         "nproc": usable,
         "cpu_count": os.cpu_count(),
         "cpu_model": model,
@@ -662,6 +665,7 @@ def render_markdown(data: dict[str, Any]) -> str:
         "",
         f"- Date: {data['date']} ({_num(data.get('elapsed_s'))} s in all)",
         f"- Command: `{data['command']}`",
+        f"- Code: commit {m.get('code', 'unknown')}",
         f"- Machine: {m['nproc']} usable cores ({m['cpu_count']} online), {m['cpu_model']}; "
         f"Python {m['python']}, torch {m['torch']} ({m['torch_threads']} threads by default), "
         f"numpy {m['numpy']}, gymnasium {m['gymnasium']}, stable-baselines3 "
