@@ -10,7 +10,7 @@ The public API:
 """
 
 from cbd_wrappers.beliefs import FrequencyBelief, GaussianBelief, gaussian_posterior
-from cbd_wrappers.categories import ConceptualCategories, OnlineKMeans
+from cbd_wrappers.categories import ConceptualCategories, OnlineKMeans, reported_categories
 from cbd_wrappers.features import (
     OneHotFeaturizer,
     PixelFeaturizer,
@@ -65,6 +65,7 @@ __all__ = [
     "greedy",
     "make_featurizer",
     "make_schedule",
+    "reported_categories",
     "smooth",
     "softmax",
 ]

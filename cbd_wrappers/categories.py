@@ -344,7 +344,7 @@ class ConceptualCategories:
     def categorize(self, obs: Any) -> np.ndarray:
         """(B, ...) observations -> (B,) int64 categories (0 before the first fit). Changes
         nothing."""
-        return np.maximum(self.encode(obs)[1], 0)
+        return reported_categories(self.encode(obs)[1])
 
     def credit(self, z: np.ndarray, k: np.ndarray, payload: Any = None) -> tuple[np.ndarray, Any]:
         """Learn from rows :meth:`encode` produced; return ``(categories, payload)`` credited now.
@@ -525,6 +525,19 @@ class ConceptualCategories:
         self._pending_payload = [] if payload is None else [np.asarray(payload)]
         self._ring = ring
         self._scores_at = -1
+
+
+def reported_categories(k: np.ndarray) -> np.ndarray:
+    """:meth:`ConceptualCategories.encode`'s categories as they are reported: ``-1`` (a row
+    categorised before the first fit) is category 0, whose prior is then the uniform one.
+
+    The single-env wrappers' per-step paths write the same rule inline for one int.
+
+    Example:
+        >>> reported_categories(np.array([-1, 3])).tolist()
+        [0, 3]
+    """
+    return np.maximum(k, 0)
 
 
 def _raise_non_finite(z: np.ndarray) -> None:

@@ -6,6 +6,7 @@ from typing import Any
 
 import numpy as np
 
+from cbd_wrappers.categories import reported_categories
 from cbd_wrappers.store import BeliefStore
 
 
@@ -86,9 +87,29 @@ class PairRows:
         else:
             self.z[start + rows] = obs
 
+    def put_raw(self, obs: Any, batched: bool) -> None:
+        """The ``raw`` rows' per-step call: the current observations as the env gave them, one
+        unbatched observation or (``batched``) one per env. Their layout is checked here, at
+        their step, except for an array of the rows' own dtype and shape; their values are
+        checked at the credit."""
+        z = self.z
+        if z is not None and type(obs) is np.ndarray and obs.dtype == z.dtype:
+            if not batched and obs.shape == z.shape[1:]:
+                z[self.n] = obs
+                return
+            if batched and obs.ndim == z.ndim and obs.shape[1:] == z.shape[1:]:
+                if obs.shape[0] == self.width:
+                    z[self.n : self.n + self.width] = obs
+                    return
+        x = np.asarray(obs) if batched else np.asarray(obs)[None]
+        self.store._check_layout(x)
+        if len(x) != self.width:
+            raise ValueError(f"expected {self.width} observations, one per env, got {len(x)}")
+        self.observe_raw(x)
+
     def current_categories(self) -> np.ndarray:
         """(width,) int64 reported categories of the current observations (0 before a fit)."""
-        return np.maximum(self.k[self.n : self.n + self.width], 0)
+        return reported_categories(self.k[self.n : self.n + self.width])
 
     def act(self, actions: np.ndarray, credited: np.ndarray | None = None) -> None:
         """Complete the current rows (or the ``credited`` ones) with their executed actions."""

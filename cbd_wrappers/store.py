@@ -19,7 +19,7 @@ import torch
 from gymnasium import spaces
 
 from cbd_wrappers.beliefs import FrequencyBelief, GaussianBelief
-from cbd_wrappers.categories import ConceptualCategories
+from cbd_wrappers.categories import ConceptualCategories, reported_categories
 from cbd_wrappers.features import (
     FeaturizerFn,
     RunningNormalizer,
@@ -306,7 +306,7 @@ class BeliefStore:
         """(B, *obs_shape) observations -> (B,) int64 categories. Changes nothing."""
         k = self.encode(obs)[1]
         # Only rows categorised before the first fit are -1; after it k is final (and fresh).
-        return k if self.ccf.kmeans.centroids is not None else np.maximum(k, 0)
+        return k if self.ccf.kmeans.centroids is not None else reported_categories(k)
 
     def encode_one(self, obs: Any) -> tuple[np.ndarray, int]:
         """:meth:`encode` of one unbatched observation: ``(z[0], int(k[0]))`` of

@@ -114,7 +114,6 @@ class CBDBeliefWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         self._category = 0
         self.report = _check_report(report, self.blend_actions, self.store)
         self._rows = PairRows(self.store, flush_every, raw=not self.report)
-        self._obs_shape = self.store._obs_shape
 
     @property
     def beta(self) -> float:
@@ -137,7 +136,7 @@ class CBDBeliefWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         if seed is not None:
             self._rng = _make_rng(seed)
         if not self.report:
-            self._put_raw(obs)
+            self._rows.put_raw(obs, batched=False)
             self._has_obs = True
             return obs, info
         self._category = self._categorize(obs)
@@ -171,7 +170,7 @@ class CBDBeliefWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
             rows.act_one(executed)  # completes the pair of the previous observation
             self.num_steps += 1
         if not self.report:
-            self._put_raw(obs)
+            self._rows.put_raw(obs, batched=False)
             return obs, reward, terminated, truncated, info
         # rows.observe_one(*store.encode_one(obs)), written out: this is the per-step hot path.
         z, category = store.encode_one(obs)
@@ -190,21 +189,6 @@ class CBDBeliefWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
             "blended": blended,
         }
         return obs, reward, terminated, truncated, info
-
-    def _put_raw(self, obs: Any) -> None:
-        """``report=False``: ``obs`` waits in the batch as it is (its layout checked here)."""
-        rows = self._rows
-        z = rows.z
-        if z is not None and type(obs) is np.ndarray and obs.shape == self._obs_shape:
-            if obs.dtype == z.dtype:
-                z[rows.n] = obs
-                return
-        x = np.asarray(obs)[None]
-        self.store._check_layout(x)
-        if z is None:
-            rows.observe_raw(x)
-        else:
-            z[rows.n] = x[0]
 
     def _categorize(self, obs: Any) -> int:
         """Validate and categorise ``obs`` once; its row waits in the batch for its action."""
@@ -285,7 +269,6 @@ class CBDBeliefVectorWrapper(VectorWrapper):
         # path: the same checks and numbers as the batch of one, without the batch bookkeeping.
         self._one = self.num_envs == 1
         self._one_obs_shape = (1, *self.store._obs_shape)
-        self._batch_obs_shape = (self.num_envs, *self.store._obs_shape)
 
     @property
     def beta(self) -> float:
@@ -310,7 +293,7 @@ class CBDBeliefVectorWrapper(VectorWrapper):
         mask = None if options is None else options.get("reset_mask")
         if not self.report:
             if mask is None or not self._has_obs:
-                self._put_raw(obs)
+                self._rows.put_raw(obs, batched=True)
                 self._resetting[:] = False
             else:
                 mask = np.asarray(mask, dtype=bool)
@@ -348,29 +331,11 @@ class CBDBeliefVectorWrapper(VectorWrapper):
             blended = (self._rng.random(n_envs) < beta) & ~self._resetting
             if blended.any():
                 executed[blended] = self.store.sample(self._categories[blended], self._rng)
-        next_step = self._next_step
-        credited = ~self._resetting if next_step else self._all_true.copy()
-        store = self.store
-        # Validated once, here, before the envs move: a bad action leaves envs and store as they
-        # were, and the credit later trusts it. One env: check_action accepts exactly what the
-        # batch check accepts, and hands anything it cannot vouch for to it.
-        if self._one:
-            store.check_action(executed, batch_of_one=True)
-        else:
-            store.check_actions(executed, n_envs)
-        obs, reward, terminated, truncated, info = self.env.step(executed)
-        rows = self._rows
-        if self._one:
-            if credited[0] and not store.frozen:
-                rows.act_one(executed[0])  # act() of the batch of one, without its bookkeeping
-                self.num_steps += 1
-        else:
-            n_credited = int(credited.sum())
-            if not store.frozen and n_credited:
-                rows.act(executed, None if n_credited == n_envs else credited)
-                self.num_steps += n_credited
-        if next_step:
-            self._resetting = np.logical_or(terminated, truncated)
+        credited = ~self._resetting if self._next_step else self._all_true.copy()
+        obs, reward, terminated, truncated, info = self._check_step_credit(
+            executed, credited if self._next_step else None
+        )
+        store, rows = self.store, self._rows
         if (
             self._one
             and type(obs) is np.ndarray
@@ -387,48 +352,39 @@ class CBDBeliefVectorWrapper(VectorWrapper):
         return obs, reward, terminated, truncated, info
 
     def _step_unreported(self, actions: Any) -> tuple[Any, Any, Any, Any, dict[str, Any]]:
-        """``step`` with ``report=False``: the action check, the env step and the batch's rows
-        (the same credit as ``step``'s), and no categorisation or info until the credit."""
-        store, rows, n_envs = self.store, self._rows, self.num_envs
+        """``step`` with ``report=False``: the same checks and credit, then the observations wait
+        in the rows, with no categorisation or info until the credit."""
         executed = actions if type(actions) is np.ndarray else np.asarray(actions)
+        credited = ~self._resetting if self._next_step else None
+        obs, reward, terminated, truncated, info = self._check_step_credit(executed, credited)
+        self._rows.put_raw(obs, batched=True)
+        return obs, reward, terminated, truncated, info
+
+    def _check_step_credit(self, executed: np.ndarray, credited: np.ndarray | None) -> Any:
+        """Validate the actions, step the envs, and complete the rows of the envs whose actions
+        were executed (``credited``; ``None``: all of them). Returns the envs' step."""
+        store, rows, n_envs = self.store, self._rows, self.num_envs
+        # Validated once, here, before the envs move: a bad action leaves envs and store as they
+        # were, and the credit later trusts it. One env: check_action accepts exactly what the
+        # batch check accepts, and hands anything it cannot vouch for to it.
         if self._one:
             store.check_action(executed, batch_of_one=True)
         else:
             store.check_actions(executed, n_envs)
         obs, reward, terminated, truncated, info = self.env.step(executed)
-        next_step, resetting = self._next_step, self._resetting
         if not store.frozen:
             if self._one:
-                if not (next_step and resetting[0]):
-                    rows.act_one(executed[0])
+                if credited is None or credited[0]:
+                    rows.act_one(executed[0])  # act() of the batch of one, without its bookkeeping
                     self.num_steps += 1
             else:
-                credited = ~resetting if next_step else None
                 n_credited = n_envs if credited is None else int(credited.sum())
                 if n_credited:
                     rows.act(executed, None if n_credited == n_envs else credited)
                     self.num_steps += n_credited
-        if next_step:
+        if self._next_step:
             self._resetting = np.logical_or(terminated, truncated)
-        self._put_raw(obs)
         return obs, reward, terminated, truncated, info
-
-    def _put_raw(self, obs: Any) -> None:
-        """``report=False``: the batch's observations wait in the rows as they are."""
-        rows = self._rows
-        z = rows.z
-        if z is not None and type(obs) is np.ndarray and obs.dtype == z.dtype:
-            if self._one and obs.shape == self._one_obs_shape:
-                z[rows.n] = obs[0]
-                return
-            if obs.shape == self._batch_obs_shape:
-                rows.observe_raw(obs)
-                return
-        x = np.asarray(obs)
-        self.store._check_layout(x)
-        if len(x) != self.num_envs:
-            raise ValueError(f"expected {self.num_envs} observations, one per env, got {len(x)}")
-        rows.observe_raw(x)
 
     def _add_cbd_info(
         self, info: dict[str, Any], executed: np.ndarray, blended: np.ndarray, credited: np.ndarray

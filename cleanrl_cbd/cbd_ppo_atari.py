@@ -39,7 +39,7 @@ import torch.optim as optim
 from gymnasium.vector import VectorEnv
 from torch import Tensor
 
-from cbd_wrappers import BeliefStore, ConstantSchedule, LinearSchedule, Schedule
+from cbd_wrappers import BeliefStore, ConstantSchedule, LinearSchedule, reported_categories
 from cbd_wrappers.preference import categorical_entropy, mixture_log_probs, sample_categorical
 from cleanrl_cbd import common
 from cleanrl_cbd.checkpoint import Checkpointer
@@ -291,7 +291,7 @@ def main(args: Args) -> dict[str, Any]:
 
     # CBD: the store lives in the main process; one batched categorise per step for all envs.
     store: BeliefStore | None = None
-    beta_schedule: Schedule = ConstantSchedule(0.0)
+    beta_schedule: ConstantSchedule | LinearSchedule = ConstantSchedule(0.0)
     if args.cbd:
         knobs = ("n_categories", "warmup", "refit_every", "alpha0", "decay", "seed")
         store = BeliefStore(obs_space, act_space, **{k: getattr(args, k) for k in knobs})
@@ -357,7 +357,7 @@ def main(args: Args) -> dict[str, Any]:
             log_prior = log_uniform
             if store is not None:  # categorised once: the prior's category is the one credited
                 z, k = store.encode(next_obs_np)
-                log_prior = store.prior_torch(np.maximum(k, 0), device).log()  # -1: not fit yet
+                log_prior = store.prior_torch(reported_categories(k), device).log()
             timer.lap("categorize")
 
             # ALGO LOGIC: act with b_old = (1 - β) π_old + β P_k and keep log b_old(a)

@@ -142,13 +142,36 @@ def test_nan_observation_raises_at_the_credit_and_leaves_the_store() -> None:
     assert env.store.n_observed == 10 and len(env._rows) == 0
 
 
+class _WrongShapeAt(gym.Wrapper):
+    """Returns a 5-number observation (CartPole has 4) at step ``at``."""
+
+    def __init__(self, env: gym.Env, at: int) -> None:
+        super().__init__(env)
+        self.at, self.t = at, 0
+
+    def step(self, action):  # type: ignore[no-untyped-def]
+        observation, *rest = self.env.step(action)
+        self.t += 1
+        return (np.zeros(5, np.float32) if self.t == self.at else observation), *rest
+
+
 def test_wrong_shape_observation_raises_at_its_step() -> None:
+    env = CBDBeliefWrapper(
+        gym.make("CartPole-v1", disable_env_checker=True), report=False, flush_every=10, **STORE
+    )
+    env.env = _WrongShapeAt(env.env, at=3)
+    env.reset(seed=0)
+    env.step(0)
+    env.step(1)
+    with pytest.raises(ValueError, match="must have shape"):
+        env.step(0)
+    assert env.store.n_observed == 0
     envs = CBDBeliefVectorWrapper(gym.make_vec("CartPole-v1", num_envs=2), report=False, **STORE)
     envs.reset(seed=0)
     with pytest.raises(ValueError, match="must have shape"):
-        envs._put_raw(np.zeros((2, 5), np.float32))
+        envs._rows.put_raw(np.zeros((2, 5), np.float32), batched=True)
     with pytest.raises(ValueError, match="expected 2 observations"):
-        envs._put_raw(np.zeros((3, 4), np.float32))
+        envs._rows.put_raw(np.zeros((3, 4), np.float32), batched=True)
 
 
 def test_report_false_refuses_what_needs_per_step_categories() -> None:
