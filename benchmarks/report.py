@@ -37,6 +37,7 @@ from typing import Any
 
 import numpy as np
 
+from benchmarks.ablations import categories_section
 from benchmarks.suites import Suite, get_suite
 
 EVAL_KEY = "eval/episodic_return"
@@ -646,6 +647,7 @@ def build_report(
     if suite.stability_stats:
         stability = stability_stats(results, suite, envs, budgets, reps)
     perf = perf_table(results, suite, envs)
+    categories_lines, categories = categories_section(suite, envs, poi, MIN_RUNS_FOR_CI)
 
     lines = _markdown(
         suite,
@@ -661,6 +663,7 @@ def build_report(
         reps,
         stability=stability,
         perf=perf,
+        categories_lines=categories_lines,
     )
     with open(os.path.join(out_dir, "REPORT.md"), "w", encoding="utf-8") as fh:
         fh.write("\n".join(lines) + "\n")
@@ -673,6 +676,7 @@ def build_report(
         "figures": figures,
         "stability": stability,
         "perf": perf,
+        "categories": categories,
     }
 
 
@@ -690,6 +694,7 @@ def _markdown(
     reps,
     stability: dict[str, Any] | None = None,
     perf: dict[str, dict[str, dict[str, Any]]] | None = None,
+    categories_lines: list[str] | None = None,
 ) -> list[str]:
     seeds = sorted({r.seed for r in results})
     expected = len(suite.runs())
@@ -785,6 +790,7 @@ def _markdown(
             for f in files:
                 lines.append(f"![{env} {f}]({f})")
             lines.append("")
+    lines += categories_lines or []
     verdict = _verdict(suite, envs, table, poi)
     lines += ["## Verdict", ""] + verdict + [""]
     if notes:

@@ -1,0 +1,118 @@
+"""The fair trial's second question, answered by its rule: do categories matter?
+
+``benchmarks/PROTOCOL.md`` (question 2) fixes the rule before the runs. The ablations run the CBD
+variant's tuned configuration with one change each, which removes the state information from
+P_k. On an environment, categories **matter** when the CBD variant's P(improvement) over *each*
+ablation has a 95% CI whose lower end is above 0.5, on the AUC score; they are shown **not** to
+matter when an ablation is better (the CI of the CBD variant's P(improvement) over it lies below
+0.5, which is the ablation's lying above); when every CI contains 0.5, **no difference is shown
+at this budget**, which is not evidence of no effect. Any other mix (the CBD variant beats some
+ablations and ties the rest) answers neither way. The same rule on the final score is reported
+beside the AUC's.
+
+Example:
+    >>> better, tie = (0.9, (0.7, 1.0), (10, 10)), (0.5, (0.3, 0.7), (10, 10))
+    >>> categories_decision({"one category": better, "uniform prior": better}, min_runs=5)
+    'matter'
+    >>> categories_decision({"one category": better, "uniform prior": tie}, min_runs=5)
+    'not shown'
+"""
+
+from __future__ import annotations
+
+from benchmarks.suites import Suite
+
+# One ablation's entry: P(improvement) of the CBD variant over it, its CI and (n_cbd, n_ablation).
+Entry = tuple[float, tuple[float, float], tuple[int, int]]
+
+DECISIONS = ("matter", "do not matter", "no difference shown", "not shown", "too few runs")
+
+
+def ablation_names(suite: Suite) -> tuple[str, ...]:
+    """The variants that run the CBD variant's tuned configuration with one change."""
+    return tuple(
+        v.name for v in suite.variants if v.tuned_from == suite.cbd and v.name != suite.cbd
+    )
+
+
+def categories_decision(entries: dict[str, Entry], min_runs: int) -> str:
+    """The protocol's answer on one environment and score, one of :data:`DECISIONS`, from each
+    ablation's entry (no entries, or fewer than ``min_runs`` runs on a side: no answer)."""
+    if not entries or any(min(n) < min_runs for _, _, n in entries.values()):
+        return "too few runs"
+    lows = [ci[0] for _, ci, _ in entries.values()]
+    highs = [ci[1] for _, ci, _ in entries.values()]
+    if any(high < 0.5 for high in highs):
+        return "do not matter"
+    if all(low > 0.5 for low in lows):
+        return "matter"
+    if all(low <= 0.5 <= high for low, high in zip(lows, highs, strict=True)):
+        return "no difference shown"
+    return "not shown"
+
+
+def _answer(cbd: str, decision: str, entries: dict[str, Entry], min_runs: int) -> str:
+    if decision == "matter":
+        return f"**yes**: {cbd} beats every ablation"
+    if decision == "do not matter":
+        better = [name for name, (_, ci, _) in entries.items() if ci[1] < 0.5]
+        return f"**no**: {' and '.join(better)} {'is' if len(better) == 1 else 'are'} better"
+    if decision == "no difference shown":
+        return "**no difference shown at this budget**"
+    if decision == "not shown":
+        beaten = [name for name, (_, ci, _) in entries.items() if ci[0] > 0.5]
+        tied = [name for name in entries if name not in beaten]
+        return (
+            f"**not shown**: {cbd} beats {' and '.join(beaten)}; no difference shown against "
+            f"{' and '.join(tied)}"
+        )
+    return f"no answer (fewer than {min_runs} runs on a side, or an ablation missing)"
+
+
+def categories_section(
+    suite: Suite, envs: list[str], poi: dict[str, dict[str, dict[str, Entry]]], min_runs: int
+) -> tuple[list[str], dict[str, dict[str, str]]]:
+    """The report's markdown section and its decisions ``{env: {"auc": ..., "final": ...}}``;
+    ``poi`` is the report's ``{variant: {score: {env: entry}}}``; cells with fewer than
+    ``min_runs`` runs on a side show no CI. No ablations: nothing."""
+    names = ablation_names(suite)
+    if not names:
+        return [], {}
+    cbd = suite.cbd
+    lines = [
+        "## Do categories matter?",
+        "",
+        f"The ablations run {cbd}'s tuned configuration with one change each, which removes the "
+        f"state information from P_k: {', '.join(names)}. The rule was fixed before the runs "
+        "(`benchmarks/PROTOCOL.md`, question 2): categories matter on an environment when "
+        f"{cbd}'s P(improvement) over each ablation has a 95% CI above 0.5 on the AUC; they are "
+        f"shown not to matter where an ablation is better than {cbd}; where every CI contains "
+        "0.5 no difference is shown at this budget, which is not evidence of no effect. The "
+        "final score's answer by the same rule stands beside it.",
+        "",
+        "| Env | Score | " + " | ".join(names) + " | Answer |",
+        "|---|---" + "|---" * len(names) + "|---|",
+    ]
+    decisions: dict[str, dict[str, str]] = {}
+    for env in envs:
+        for key, label in (("auc", "AUC (decides)"), ("final", "final")):
+            entries = {
+                name: poi[name][key][env] for name in names if env in poi.get(name, {}).get(key, {})
+            }
+            complete = entries if len(entries) == len(names) else {}
+            decision = categories_decision(complete, min_runs)
+            decisions.setdefault(env, {})[key] = decision
+            cells = []
+            for name in names:
+                if name not in entries:
+                    cells.append("–")
+                    continue
+                p, (low, high), (nx, ny) = entries[name]
+                if min(nx, ny) < min_runs:
+                    cells.append(f"{p:.2f} (n={nx} vs {ny}; no CI)")
+                else:
+                    cells.append(f"{p:.2f} [{low:.2f}, {high:.2f}] (n={nx} vs {ny})")
+            answer = _answer(cbd, decision, complete, min_runs)
+            lines.append(f"| {env} | {label} | " + " | ".join(cells) + f" | {answer} |")
+    lines += ["", f"Cells: P({cbd} > ablation) [95% CI] (n runs of each).", ""]
+    return lines, decisions

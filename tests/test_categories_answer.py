@@ -1,0 +1,89 @@
+"""The fair trial's ablation question (benchmarks/ablations.py) on fake runs and by hand."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from benchmarks import report, suites
+from benchmarks.ablations import ablation_names, categories_decision
+from benchmarks.suites import EnvSpec, Suite, Variant
+from tests.test_benchmarks import write_fake_run
+
+TIE = (0.5, (0.3, 0.7), (10, 10))
+BETTER = (0.8, (0.6, 0.95), (10, 10))
+WORSE = (0.2, (0.05, 0.4), (10, 10))
+
+
+def test_the_protocols_rule_by_hand() -> None:
+    decide = categories_decision
+    assert decide({"a": BETTER, "b": BETTER, "c": BETTER}, min_runs=5) == "matter"
+    assert decide({"a": BETTER, "b": WORSE, "c": BETTER}, min_runs=5) == "do not matter"
+    assert decide({"a": TIE, "b": TIE, "c": TIE}, min_runs=5) == "no difference shown"
+    assert decide({"a": BETTER, "b": TIE, "c": TIE}, min_runs=5) == "not shown"
+    # A CI that touches 0.5 excludes no tie: not "better".
+    touching = (0.75, (0.5, 1.0), (10, 10))
+    assert decide({"a": touching}, min_runs=5) == "no difference shown"
+    assert decide({"a": (0.9, (0.7, 1.0), (4, 10))}, min_runs=5) == "too few runs"
+    assert decide({}, min_runs=5) == "too few runs"
+
+
+def test_fair_suites_ask_it_of_their_ablations() -> None:
+    assert ablation_names(suites.SUITES["fair-classic"]) == (
+        "CBDQ one category",
+        "CBDQ uniform prior",
+        "CBDQ shuffled categories",
+    )
+    assert ablation_names(suites.SUITES["fair-mujoco"]) == ("CBDSAC one category",)
+    assert ablation_names(suites.SUITES["classic"]) == ()
+
+
+def test_report_answers_per_env(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    envs = ("CartPole-v1", "Acrobot-v1", "MountainCar-v0", "Pendulum-v1")
+    suite = Suite(
+        name="abl",
+        envs=tuple(EnvSpec(env, 300) for env in envs),
+        variants=(
+            Variant("CBD", "a.py", tuned_from="CBD"),
+            Variant("Base", "a.py", ("--no-cbd",), tuned_from="Base"),
+            Variant("CBD A", "a.py", tuned_from="CBD"),
+            Variant("CBD B", "a.py", tuned_from="CBD"),
+        ),
+        seeds=(0, 1, 2, 3, 4),
+        cbd="CBD",
+        description="fake",
+    )
+    monkeypatch.setitem(suites.SUITES, "abl", suite)
+    high, low = 10.0, 0.0
+    level = {  # env -> variant -> score level; each run adds its seed
+        "CartPole-v1": {"CBD": high, "CBD A": low, "CBD B": low},  # beats both: matter
+        "Acrobot-v1": {"CBD": low, "CBD A": high, "CBD B": low},  # A is better: do not matter
+        "MountainCar-v0": {"CBD": low, "CBD A": low, "CBD B": low},  # all tie
+        "Pendulum-v1": {"CBD": high, "CBD A": low, "CBD B": high},  # beats A, ties B
+    }
+    for r in suite.runs():
+        score = level[r.env.env_id].get(r.variant.name, low) + r.seed
+        write_fake_run(tmp_path / r.rel_dir, [score] * 3, 100.0)
+    summary = report.build_report(suite, str(tmp_path), str(tmp_path / "out"), reps=200)
+    decisions = {env: summary["categories"][env]["auc"] for env in envs}
+    assert decisions == {
+        "CartPole-v1": "matter",
+        "Acrobot-v1": "do not matter",
+        "MountainCar-v0": "no difference shown",
+        "Pendulum-v1": "not shown",
+    }
+    assert all(summary["categories"][env]["final"] == decisions[env] for env in envs)
+    text = (tmp_path / "out" / "REPORT.md").read_text()
+    section = text[text.index("## Do categories matter?") : text.index("## Verdict")]
+    for needle in (
+        "| CartPole-v1 | AUC (decides) | 1.00 [1.00, 1.00] (n=5 vs 5) | 1.00 [1.00, 1.00] "
+        "(n=5 vs 5) | **yes**: CBD beats every ablation |",
+        "**no**: CBD A is better",
+        "| MountainCar-v0 | AUC (decides) | 0.50 [",
+        "**no difference shown at this budget**",
+        "**not shown**: CBD beats CBD A; no difference shown against CBD B",
+        "removes the state information from P_k: CBD A, CBD B.",
+    ):
+        assert needle in section, needle
+    assert "Base" not in section  # a baseline is not an ablation
