@@ -12,14 +12,15 @@ beside the AUC's.
 
 Example:
     >>> better, tie = (0.9, (0.7, 1.0), (10, 10)), (0.5, (0.3, 0.7), (10, 10))
-    >>> categories_decision({"one category": better, "uniform prior": better}, min_runs=5)
+    >>> categories_decision({"one category": better, "uniform prior": better})
     'matter'
-    >>> categories_decision({"one category": better, "uniform prior": tie}, min_runs=5)
+    >>> categories_decision({"one category": better, "uniform prior": tie})
     'not shown'
 """
 
 from __future__ import annotations
 
+from benchmarks.stats import MIN_RUNS_FOR_CI
 from benchmarks.suites import Suite
 
 # One ablation's entry: P(improvement) of the CBD variant over it, its CI and (n_cbd, n_ablation).
@@ -35,7 +36,7 @@ def ablation_names(suite: Suite) -> tuple[str, ...]:
     )
 
 
-def categories_decision(entries: dict[str, Entry], min_runs: int) -> str:
+def categories_decision(entries: dict[str, Entry], min_runs: int = MIN_RUNS_FOR_CI) -> str:
     """The protocol's answer on one environment and score, one of :data:`DECISIONS`, from each
     ablation's entry (no entries, or fewer than ``min_runs`` runs on a side: no answer)."""
     if not entries or any(min(n) < min_runs for _, _, n in entries.values()):
@@ -70,7 +71,10 @@ def _answer(cbd: str, decision: str, entries: dict[str, Entry], min_runs: int) -
 
 
 def categories_section(
-    suite: Suite, envs: list[str], poi: dict[str, dict[str, dict[str, Entry]]], min_runs: int
+    suite: Suite,
+    envs: list[str],
+    poi: dict[str, dict[str, dict[str, Entry]]],
+    min_runs: int = MIN_RUNS_FOR_CI,
 ) -> tuple[list[str], dict[str, dict[str, str]]]:
     """The report's markdown section and its decisions ``{env: {"auc": ..., "final": ...}}``;
     ``poi`` is the report's ``{variant: {score: {env: entry}}}``; cells with fewer than

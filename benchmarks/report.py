@@ -28,9 +28,6 @@ import math
 import os
 import platform
 import subprocess
-import textwrap
-import warnings
-from collections.abc import Callable
 from dataclasses import dataclass, field
 from fractions import Fraction
 from typing import Any
@@ -38,6 +35,16 @@ from typing import Any
 import numpy as np
 
 from benchmarks.ablations import categories_section
+from benchmarks.plots import plot_beliefs, plot_curves, plot_training_curves
+from benchmarks.stats import (
+    DEFAULT_BOOTSTRAP_SEED,
+    DEFAULT_REPS,
+    MIN_RUNS_FOR_CI,
+    iqm,
+    poi_words,
+    probability_of_improvement,
+    stratified_bootstrap_ci,
+)
 from benchmarks.suites import Suite, get_suite
 
 EVAL_KEY = "eval/episodic_return"
@@ -49,10 +56,6 @@ STAGE_FRACTION = 1.0 / 3.0
 # Known timing sections in loop order; others go after them, and "eval" always last.
 PERF_SECTIONS = ("categorize", "act", "env", "observe", "bootstrap", "update")
 EVAL_SECTION = "eval"
-# Fewer runs than this: no interval is printed as if it were a 95% CI (PROTOCOL.md).
-MIN_RUNS_FOR_CI = 5
-DEFAULT_REPS = 10_000
-DEFAULT_BOOTSTRAP_SEED = 0
 
 
 @dataclass
@@ -189,57 +192,6 @@ def collect(suite: Suite, runs_dir: str) -> list[RunResult]:
 
 
 # ---------------------------------------------------------------------------- statistics
-def iqm(scores: np.ndarray) -> float:
-    """Interquartile mean over all entries of a (runs, tasks) array (rliable's definition)."""
-    from rliable import metrics
-
-    return float(metrics.aggregate_iqm(scores))
-
-
-def probability_of_improvement(x: np.ndarray, y: np.ndarray) -> float:
-    """P(X > Y) averaged over tasks (rliable); x and y are (runs, tasks)."""
-    from rliable import metrics
-
-    return float(metrics.probability_of_improvement(x, y))
-
-
-def stratified_bootstrap_ci(
-    statistic: Callable[..., float],
-    *score_arrays: np.ndarray,
-    reps: int = DEFAULT_REPS,
-    confidence: float = 0.95,
-    seed: int = DEFAULT_BOOTSTRAP_SEED,
-) -> tuple[float, float]:
-    """Percentile CI of ``statistic(*arrays)`` from rliable's stratified bootstrap.
-
-    Each array is (runs, tasks), runs resampled within each task: one array goes through
-    ``StratifiedBootstrap``, several (a pair) through ``StratifiedIndependentBootstrap``, both
-    by ``rliable.library.get_interval_estimates``. rliable draws its resamples from numpy's
-    global generator (its ``random_state`` argument does not reach them), so the global
-    generator is seeded with ``seed`` for the call and restored afterwards.
-
-    Example:
-        >>> x = np.array([[1.0], [2.0], [3.0], [4.0], [5.0]])
-        >>> low, high = stratified_bootstrap_ci(iqm, x, reps=1000)
-        >>> bool(1.0 <= low <= 3.0 <= high <= 5.0)
-        True
-    """
-    from rliable import library
-
-    def func(*arrays: np.ndarray) -> np.ndarray:
-        return np.array([statistic(*arrays)])
-
-    scores = score_arrays[0] if len(score_arrays) == 1 else tuple(score_arrays)
-    state = np.random.get_state()  # noqa: NPY002 (rliable draws from the global generator)
-    np.random.seed(seed)  # noqa: NPY002
-    try:
-        _, intervals = library.get_interval_estimates(
-            {"x": scores}, func, method="percentile", reps=reps, confidence_interval_size=confidence
-        )
-    finally:
-        np.random.set_state(state)  # noqa: NPY002
-    low, high = np.asarray(intervals["x"], dtype=np.float64).reshape(2)
-    return float(low), float(high)
 
 
 def score_matrix(results: list[RunResult], variant: str, envs: list[str], key: str, budgets):
@@ -380,114 +332,6 @@ def normalized(results: list[RunResult], envs: list[str], key: str, budgets) -> 
 
 
 # ---------------------------------------------------------------------------- plots
-def plot_mean_and_band(
-    series: list[tuple[str, np.ndarray, np.ndarray]], ylabel: str, title: str, path: str
-) -> bool:
-    """One line per (label, x, curves (runs, points)): the mean over runs and a 95% bootstrap
-    band of that mean. Points where no run has a value (NaN) are left out of both."""
-    if not series:
-        return False
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(figsize=(6, 4))
-    for label, x, curves in series:
-        rng = np.random.default_rng(0)
-        boot = curves[rng.integers(0, len(curves), size=(1000, len(curves)))]
-        with np.errstate(invalid="ignore"), warnings.catch_warnings():
-            warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN points
-            mean = np.nanmean(curves, axis=0)
-            low, high = np.nanquantile(np.nanmean(boot, axis=1), [0.025, 0.975], axis=0)
-        ax.plot(x, mean, label=f"{label} (n={len(curves)})")
-        ax.fill_between(x, low, high, alpha=0.2)
-    ax.set_xlabel("environment steps")
-    ax.set_ylabel(ylabel, fontsize=9)
-    # Long env ids (cbd/MetaDrive-SROYCTRYS-v0) would run the title off the figure.
-    ax.set_title(textwrap.fill(title, width=60), fontsize=10)
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return True
-
-
-def plot_curves(results: list[RunResult], suite: Suite, env_id: str, path: str) -> bool:
-    """Greedy eval returns over training, for every variant that has runs of ``env_id``."""
-    series = []
-    for variant in suite.variants:
-        runs = [r for r in results if r.variant == variant.name and r.env_id == env_id]
-        if not runs:
-            continue
-        n = min(len(r.eval_returns) for r in runs)
-        curves = np.array([r.eval_returns[:n] for r in runs])
-        series.append((variant.name, runs[0].eval_steps[:n], curves))
-    return plot_mean_and_band(
-        series, "eval return (greedy)", f"{env_id}: mean and 95% CI over seeds", path
-    )
-
-
-def binned_training_curve(run: RunResult, budget: int, n_bins: int) -> np.ndarray:
-    """Mean training-episode return in each of ``n_bins`` equal step windows (NaN if empty)."""
-    edges = np.linspace(0.0, float(budget), n_bins + 1)
-    which = np.clip(np.searchsorted(edges, run.train_steps, side="left") - 1, 0, n_bins - 1)
-    sums = np.bincount(which, weights=run.train_returns, minlength=n_bins)
-    counts = np.bincount(which, minlength=n_bins)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        return np.where(counts > 0, sums / np.maximum(counts, 1), np.nan)
-
-
-def plot_training_curves(
-    results: list[RunResult], suite: Suite, env_id: str, budget: int, path: str, n_bins: int = 20
-) -> bool:
-    """Training-episode returns binned by step: the mean over seeds and a 95% bootstrap band."""
-    centres = (np.arange(n_bins) + 0.5) * budget / n_bins
-    series = []
-    for variant in suite.variants:
-        runs = [r for r in results if r.variant == variant.name and r.env_id == env_id]
-        runs = [r for r in runs if len(r.train_returns)]
-        if runs:
-            curves = np.array([binned_training_curve(r, budget, n_bins) for r in runs])
-            series.append((variant.name, centres, curves))
-    return plot_mean_and_band(
-        series,
-        f"training-episode return (mean per 1/{n_bins} of the budget)",
-        f"{env_id}: training episodes, mean and 95% CI over seeds",
-        path,
-    )
-
-
-def plot_beliefs(beliefs_path: str, title: str, path: str) -> bool:
-    """Per-category action preferences P_k(a) of a saved store, as a heatmap."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    from cbd_wrappers import BeliefStore
-
-    store = BeliefStore.load(beliefs_path)
-    rows = store.summary()
-    if "probs" not in rows[0]:
-        return False
-    used = [r for r in rows if r["count"] > 0]
-    if not used:
-        return False
-    probs = np.array([r["probs"] for r in used])
-    fig, ax = plt.subplots(figsize=(max(4.5, 1.5 + 0.8 * probs.shape[1]), 1.2 + 0.3 * len(used)))
-    im = ax.imshow(probs, aspect="auto", cmap="viridis", vmin=0.0, vmax=1.0)
-    ax.set_xticks(range(probs.shape[1]))
-    ax.set_xlabel("action")
-    ax.set_yticks(range(len(used)))
-    ax.set_yticklabels([f"k={r['category']} (n={r['count']})" for r in used], fontsize=7)
-    ax.set_title(title, fontsize=9)
-    fig.colorbar(im, ax=ax, label="P_k(a)")
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return True
 
 
 # ---------------------------------------------------------------------------- report
@@ -647,7 +491,7 @@ def build_report(
     if suite.stability_stats:
         stability = stability_stats(results, suite, envs, budgets, reps)
     perf = perf_table(results, suite, envs)
-    categories_lines, categories = categories_section(suite, envs, poi, MIN_RUNS_FOR_CI)
+    categories_lines, categories = categories_section(suite, envs, poi)
 
     lines = _markdown(
         suite,
@@ -937,27 +781,6 @@ def _iqm_cell(entry: dict[str, Any], key: str) -> str:
         )
     lo, hi = entry[f"{key}_ci"]
     return f"{fmt(entry[key])} [{fmt(lo)}, {fmt(hi)}] (n={entry['n']})"
-
-
-def poi_words(p: float, ci: tuple[float, float], n: tuple[int, int]) -> str:
-    """The wording rule (PROTOCOL.md): "better"/"worse" only where the P(improvement) CI
-    excludes 0.5, and only with at least ``MIN_RUNS_FOR_CI`` runs on each side.
-
-    Example:
-        >>> poi_words(0.9, (0.6, 1.0), (10, 10))
-        'better (P(improvement) 0.90 [0.60, 1.00], n=10 vs 10)'
-        >>> poi_words(0.6, (0.3, 0.9), (10, 10))
-        'no difference shown at this budget (P(improvement) 0.60 [0.30, 0.90], n=10 vs 10)'
-    """
-    if min(n) < MIN_RUNS_FOR_CI:
-        return f"no difference shown at this budget (n={n[0]} vs {n[1]}, too few runs for a CI)"
-    lo, hi = ci
-    figure = f"P(improvement) {p:.2f} [{lo:.2f}, {hi:.2f}], n={n[0]} vs {n[1]}"
-    if lo > 0.5:
-        return f"better ({figure})"
-    if hi < 0.5:
-        return f"worse ({figure})"
-    return f"no difference shown at this budget ({figure})"
 
 
 def _verdict(suite: Suite, envs: list[str], table, poi) -> list[str]:

@@ -13,7 +13,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
-from benchmarks import report, run, suites
+from benchmarks import plots, report, run, stats, suites
 from benchmarks.suites import EnvSpec, Suite, Variant
 from cbd_wrappers import BeliefStore
 
@@ -394,11 +394,11 @@ def test_rliable_library_imports_and_gives_the_ci() -> None:
     _, ci = library.get_interval_estimates(
         {"x": x}, lambda s: np.array([metrics.aggregate_iqm(s)]), reps=500
     )
-    ours = report.stratified_bootstrap_ci(report.iqm, x, reps=500, seed=7)
+    ours = stats.stratified_bootstrap_ci(stats.iqm, x, reps=500, seed=7)
     assert ours == pytest.approx(tuple(ci["x"].reshape(2)))
-    assert report.stratified_bootstrap_ci(report.iqm, x, reps=500, seed=7) == ours  # seeded
+    assert stats.stratified_bootstrap_ci(stats.iqm, x, reps=500, seed=7) == ours  # seeded
     y = x[::-1] - 5.0
-    low, high = report.stratified_bootstrap_ci(report.probability_of_improvement, x, y, reps=200)
+    low, high = stats.stratified_bootstrap_ci(stats.probability_of_improvement, x, y, reps=200)
     assert 0.0 <= low <= high <= 1.0
 
 
@@ -424,5 +424,5 @@ def test_binned_training_curve_by_hand() -> None:
         train_returns=np.array([1.0, 3.0, 5.0, 7.0, 9.0]),
     )
     # Windows (0, 25], (25, 50], (50, 75], (75, 100], as the early/late windows count steps.
-    curve = report.binned_training_curve(run, 100, 4)
+    curve = plots.binned_training_curve(run, 100, 4)
     assert curve[[0, 1, 3]].tolist() == [2.0, 5.0, 8.0] and np.isnan(curve[2])

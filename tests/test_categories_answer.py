@@ -18,15 +18,15 @@ WORSE = (0.2, (0.05, 0.4), (10, 10))
 
 def test_the_protocols_rule_by_hand() -> None:
     decide = categories_decision
-    assert decide({"a": BETTER, "b": BETTER, "c": BETTER}, min_runs=5) == "matter"
-    assert decide({"a": BETTER, "b": WORSE, "c": BETTER}, min_runs=5) == "do not matter"
-    assert decide({"a": TIE, "b": TIE, "c": TIE}, min_runs=5) == "no difference shown"
-    assert decide({"a": BETTER, "b": TIE, "c": TIE}, min_runs=5) == "not shown"
+    assert decide({"a": BETTER, "b": BETTER, "c": BETTER}) == "matter"
+    assert decide({"a": BETTER, "b": WORSE, "c": BETTER}) == "do not matter"
+    assert decide({"a": TIE, "b": TIE, "c": TIE}) == "no difference shown"
+    assert decide({"a": BETTER, "b": TIE, "c": TIE}) == "not shown"
     # A CI that touches 0.5 excludes no tie: not "better".
     touching = (0.75, (0.5, 1.0), (10, 10))
-    assert decide({"a": touching}, min_runs=5) == "no difference shown"
-    assert decide({"a": (0.9, (0.7, 1.0), (4, 10))}, min_runs=5) == "too few runs"
-    assert decide({}, min_runs=5) == "too few runs"
+    assert decide({"a": touching}) == "no difference shown"
+    assert decide({"a": (0.9, (0.7, 1.0), (4, 10))}) == "too few runs"
+    assert decide({}) == "too few runs"
 
 
 def test_fair_suites_ask_it_of_their_ablations() -> None:
