@@ -287,7 +287,7 @@ def main(args: Args) -> dict[str, Any]:
     n_actions = int(act_space.n)  # every ALE game has a Discrete action space
 
     agent = Agent(n_actions).to(device)
-    optimizer = optim.Adam(agent.parameters(), lr=args.learning_rate, eps=1e-5)
+    optimizer = optim.Adam(agent.parameters(), lr=args.learning_rate, eps=1e-5, fused=True)
 
     # CBD: the store lives in the main process; one batched categorise per step for all envs.
     store: BeliefStore | None = None

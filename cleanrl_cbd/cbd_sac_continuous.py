@@ -291,15 +291,16 @@ def main(args: Args) -> dict[str, Any]:
     qf2_target.load_state_dict(qf2.state_dict())
     q_params = list(qf1.parameters()) + list(qf2.parameters())
     target_params = list(qf1_target.parameters()) + list(qf2_target.parameters())
-    q_optimizer = torch.optim.Adam(q_params, lr=args.q_lr)
-    actor_optimizer = torch.optim.Adam(list(actor.parameters()), lr=args.policy_lr)
+    # Fused Adam: one kernel over all tensors; torch's CPU default loops over them in Python.
+    q_optimizer = torch.optim.Adam(q_params, lr=args.q_lr, fused=True)
+    actor_optimizer = torch.optim.Adam(list(actor.parameters()), lr=args.policy_lr, fused=True)
 
     # Automatic entropy tuning, on log b
     if args.autotune:
         target_entropy = -float(act_dim)
         log_alpha = torch.zeros(1, requires_grad=True, device=device)
         alpha = log_alpha.exp().item()
-        a_optimizer = torch.optim.Adam([log_alpha], lr=args.q_lr)
+        a_optimizer = torch.optim.Adam([log_alpha], lr=args.q_lr, fused=True)
     else:
         alpha = args.alpha
 
@@ -416,9 +417,8 @@ def main(args: Args) -> dict[str, Any]:
                         alpha = log_alpha.exp().item()
 
             if iteration % args.target_network_frequency == 0:
-                with torch.no_grad():
-                    for param, target_param in zip(q_params, target_params, strict=True):
-                        target_param.lerp_(param, args.tau)
+                with torch.no_grad():  # θ⁻ ← θ⁻ + τ(θ − θ⁻), every tensor in one call
+                    torch._foreach_lerp_(target_params, q_params, args.tau)
             n_updates += 1
 
             if actor_updated and n_updates - last_log >= 100:
