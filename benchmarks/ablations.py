@@ -4,8 +4,8 @@
 variant's tuned configuration with one change each, which removes the state information from
 P_k. On an environment, categories **matter** when the CBD variant's P(improvement) over *each*
 ablation has a 95% CI whose lower end is above 0.5, on the AUC score; they are shown **not** to
-matter when an ablation is better (the CI of the CBD variant's P(improvement) over it lies below
-0.5, which is the ablation's lying above); when every CI contains 0.5, **no difference is shown
+matter when an ablation is better (its P(improvement) over the CBD variant has a CI above 0.5:
+the CBD variant's over it lies below 0.5); when every CI contains 0.5, **no difference is shown
 at this budget**, which is not evidence of no effect. Any other mix (the CBD variant beats some
 ablations and ties the rest) answers neither way. The same rule on the final score is reported
 beside the AUC's.
@@ -57,7 +57,8 @@ def _answer(cbd: str, decision: str, entries: dict[str, Entry], min_runs: int) -
         return f"**yes**: {cbd} beats every ablation"
     if decision == "do not matter":
         better = [name for name, (_, ci, _) in entries.items() if ci[1] < 0.5]
-        return f"**no**: {' and '.join(better)} {'is' if len(better) == 1 else 'are'} better"
+        verb = "is" if len(better) == 1 else "are"
+        return f"**no**: {' and '.join(better)} {verb} better than {cbd}"
     if decision == "no difference shown":
         return "**no difference shown at this budget**"
     if decision == "not shown":

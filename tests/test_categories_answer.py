@@ -79,7 +79,7 @@ def test_report_answers_per_env(tmp_path: Path, monkeypatch: pytest.MonkeyPatch)
     for needle in (
         "| CartPole-v1 | AUC (decides) | 1.00 [1.00, 1.00] (n=5 vs 5) | 1.00 [1.00, 1.00] "
         "(n=5 vs 5) | **yes**: CBD beats every ablation |",
-        "**no**: CBD A is better",
+        "**no**: CBD A is better than CBD |",
         "| MountainCar-v0 | AUC (decides) | 0.50 [",
         "**no difference shown at this budget**",
         "**not shown**: CBD beats CBD A; no difference shown against CBD B",
