@@ -8,7 +8,6 @@ and never uses pickle.
 from __future__ import annotations
 
 import json
-import operator
 import os
 import weakref
 import zipfile
@@ -18,6 +17,7 @@ import numpy as np
 import torch
 from gymnasium import spaces
 
+from cbd_wrappers.actions import ActionMap
 from cbd_wrappers.beliefs import FrequencyBelief, GaussianBelief
 from cbd_wrappers.categories import ConceptualCategories, reported_categories
 from cbd_wrappers.features import (
@@ -32,20 +32,10 @@ FORMAT = "cbd-rl/belief-store"
 # 2: the held warm-up rows are featuriser inputs and the ring keeps its categories (1 still loads)
 FORMAT_VERSION = 2
 _READABLE_VERSIONS = (1, 2)
-# Keeps atanh finite at the edges of a bounded action space: |u| <= atanh(1 - 1e-6) ≈ 7.25.
-_SQUASH_EPS = 1e-6
-# How far past its bounds a Box action may lie: this fraction of the dimension's half-width, and
-# at least the absolute floor, so that an env's float32 roundings at the bounds still pass.
-_BOUND_RTOL = 1e-5
-_BOUND_ATOL = 1e-5
-_FLOAT64_MAX = float(np.finfo(np.float64).max)
 # The ablations of the fair trial (benchmarks/PROTOCOL.md); "none" is CBD itself.
 ABLATIONS = ("none", "uniform_prior", "shuffled_categories")
 # Index tensors that Tensor.index_select takes (an unsigned numpy batch becomes another dtype).
 _INDEX_DTYPES = (torch.int64, torch.int32)
-# The scalar types whose values the batch check reads as discrete actions. An exact type test:
-# np.timedelta64 subclasses np.integer and bool subclasses int, but the batch check refuses both.
-_INTEGER_TYPES = frozenset({int, *(np.dtype(c).type for c in np.typecodes["AllInteger"])})
 
 
 class BeliefStore:
@@ -155,36 +145,14 @@ class BeliefStore:
         if ablation != "none":  # default stores write the files they always wrote
             self._config["ablation"] = ablation
         self._threads = ThreadLimit(threads)
+        self.actions = ActionMap(action_space)
+        self.discrete = self.actions.discrete
         self.belief: FrequencyBelief | GaussianBelief
-        if isinstance(action_space, spaces.Discrete):
-            self.discrete = True
-            self.belief = FrequencyBelief(self.n_categories, int(action_space.n), alpha0, decay)
-        elif isinstance(action_space, spaces.Box):
-            self.discrete = False
-            low, high = action_space.low.reshape(-1), action_space.high.reshape(-1)
-            bounded = np.isfinite(low) & np.isfinite(high)
-            if bounded.any() and not bounded.all():
-                raise TypeError(
-                    "Box action spaces must be bounded in every dimension or in none, "
-                    f"got low={low}, high={high}"
-                )
-            self._squash = bool(bounded.all())
-            self._scale: np.ndarray | None = None
-            self._bias: np.ndarray | None = None
-            if self._squash:
-                self._scale, self._bias, self._inv_scale = _unit_rescaling(low, high)
-                self._low_limit, self._high_limit = _tolerance_limits(low, high)
-                # check_action's copy of the limits, for its comparisons of Python floats.
-                self._quick_low = self._low_limit.tolist()
-                self._quick_high = self._high_limit.tolist()
-            self._action_size = int(low.size)
-            self.belief = GaussianBelief(
-                self.n_categories, int(low.size), 0.0, prior_var, var_floor, decay, prior_count
-            )
+        if self.discrete:
+            self.belief = FrequencyBelief(self.n_categories, self.actions.size, alpha0, decay)
         else:
-            raise TypeError(
-                f"unsupported action space {type(action_space).__name__}: BeliefStore supports "
-                "Discrete (frequency beliefs) and Box (Gaussian beliefs) actions"
+            self.belief = GaussianBelief(
+                self.n_categories, self.actions.size, 0.0, prior_var, var_floor, decay, prior_count
             )
         self.ccf = ConceptualCategories(
             self.n_categories,
@@ -195,13 +163,6 @@ class BeliefStore:
             threads=self._threads,
         )
         self._flat_input = isinstance(self.ccf.featurizer, RunningNormalizer)
-        self._action_shape = tuple(action_space.shape or ())
-        # check_action compares small bounded Box actions (at most 8 values) as Python numbers.
-        self._quick_box = not self.discrete and self._squash and self._action_size <= 8
-        self._one_action_shape = (1, *self._action_shape)
-        self._vector_action = len(self._action_shape) == 1
-        self._action_start = int(getattr(action_space, "start", 0))
-        self._n_choices = int(getattr(action_space, "n", 0))
         self._obs_shape = tuple(observation_space.shape or ())
         self._obs_ndim = len(self._obs_shape) + 1
         self._custom_featurizer = self._featurizer_kind == "custom"
@@ -331,7 +292,7 @@ class BeliefStore:
         if self.frozen:
             return
         n = self._check_layout(obs)
-        internal = self._internal(self.check_actions(actions, n))
+        internal = self.actions.internal(self.check_actions(actions, n))
         z, k = self.ccf.encode(obs)  # the last check (finite values) before any state changes
         self._credit(z, internal, self._shuffle(k) if self._shuffled else k)
 
@@ -342,7 +303,7 @@ class BeliefStore:
         the category learnt from is the one :meth:`encode` reported."""
         if self.frozen:
             return
-        self._credit(z, self._internal_unchecked(actions), categories)
+        self._credit(z, self.actions.internal_unchecked(actions), categories)
 
     def _credit(self, z: np.ndarray, internal: np.ndarray, k: np.ndarray) -> None:
         if self._shuffled:
@@ -461,14 +422,11 @@ class BeliefStore:
     # ------------------------------------------------------------------ actions
     def to_presquash(self, actions: np.ndarray) -> np.ndarray:
         """Env-space Box actions (B, *shape) -> pre-squash (B, D) float64 (validated)."""
-        return self._internal(self.check_actions(actions, len(actions)))
+        return self.actions.to_presquash(actions)
 
     def from_presquash(self, u: np.ndarray) -> np.ndarray:
         """Pre-squash (B, D) -> env-space actions (B, *shape) in the action space's dtype."""
-        assert isinstance(self.action_space, spaces.Box)
-        u = np.asarray(u, dtype=np.float64)
-        a = np.tanh(u) * self._scale + self._bias if self._squash else u
-        return a.reshape(len(u), *self.action_space.shape).astype(self.action_space.dtype)
+        return self.actions.from_presquash(u)
 
     def sample(self, categories: Any, rng: np.random.Generator) -> np.ndarray:
         """Draw one env-space action per category from its prior, with the caller's generator."""
@@ -516,126 +474,15 @@ class BeliefStore:
         return shape[0]
 
     def check_actions(self, actions: Any, n: int) -> np.ndarray:
-        """Raise ``ValueError`` unless ``actions`` is a valid batch of ``n``; return them checked.
-
-        Discrete actions must be integers (or integral floats) in range; they come back as
-        0-based int64 indices.
-
-        Box actions must be finite. For a bounded box each value must also lie within
-        ``[low - tol, high + tol]`` of its dimension, where ``tol = max(1e-5, 1e-5 * (high -
-        low) / 2)``: a tolerance relative to the half-width with an absolute floor, which lets
-        an env's roundings at the bounds pass. The two limits are computed once, in float64 from
-        the bounds themselves, rounded once and clipped to float64's finite range (so that
-        ``inf`` never passes), and each value is compared with them exactly, whatever its dtype
-        (integers beyond 2**53 excepted, which numpy compares as float64). So every box has the
-        same edge, however narrow, wide or far from zero it is.
-
-        Box actions come back as the (n, D) array, rescaled to about [-1, 1] when the box is
-        bounded (``(a - bias) / scale``, see :func:`_unit_rescaling` and :meth:`_internal`); a
-        dimension of zero width maps to 0.
-        """
-        a = np.asarray(actions)
-        if self.discrete:
-            if a.shape != (n,):
-                raise ValueError(f"discrete actions must have shape ({n},), got {a.shape}")
-            kind = a.dtype.kind
-            if kind == "f":
-                if not np.isfinite(a).all():
-                    raise ValueError("actions contain NaN or inf")
-                if (a != np.round(a)).any():
-                    raise ValueError("discrete actions must be integers")
-            elif kind not in "iu":
-                raise ValueError(f"discrete actions must be integers, got dtype {a.dtype}")
-            idx = a.astype(np.int64) - self._action_start
-            if n == 1:
-                bad = not 0 <= int(idx[0]) < self._n_choices
-            else:
-                bad = n > 0 and (idx.min() < 0 or idx.max() >= self._n_choices)
-            if bad:
-                first = a[(idx < 0) | (idx >= self._n_choices)][0]
-                raise ValueError(f"action {first} is out of range for {self.action_space}")
-            return idx
-        if a.shape != (n, *self._action_shape):
-            raise ValueError(f"actions must have shape ({n}, {self._action_shape}), got {a.shape}")
-        if a.dtype.kind not in "iuf":
-            raise ValueError(f"actions must be numeric, got dtype {a.dtype}")
-        flat = a.reshape(n, -1)
-        if not self._squash:
-            if not np.isfinite(flat).all():
-                raise ValueError("actions contain NaN or inf")
-            return flat
-        # The finite limits catch NaN, inf and out-of-bounds alike (NaN compares False).
-        if not ((flat >= self._low_limit) & (flat <= self._high_limit)).all():
-            if not np.isfinite(flat).all():
-                raise ValueError("actions contain NaN or inf")
-            raise ValueError(f"actions are outside the bounds of {self.action_space}")
-        return (flat - self._bias) * self._inv_scale
+        """Raise ``ValueError`` unless ``actions`` is a valid batch of ``n``; return them checked
+        (see :meth:`ActionMap.check_batch`)."""
+        return self.actions.check_batch(actions, n)
 
     def check_action(self, action: Any, batch_of_one: bool = False) -> None:
-        """Raise ``ValueError`` unless ``action`` is one valid action for the action space:
-        unbatched, or with ``batch_of_one`` a batch of one shaped ``(1, *shape)`` (a vector env
-        of one).
-
-        Accepts and refuses exactly what the batch check does, ``check_actions(action, 1)`` of
-        the batch of one (``np.asarray(action)[None]`` when unbatched), with its messages. It is
-        the wrappers' per-step check, so where it can vouch for an action itself it skips the
-        batch check's numpy round trip, which costs several times as much. It vouches only for
-
-        * a small bounded Box action of float16, float32 or float64 whose values all lie within
-          the batch check's limits ``[low - tol, high + tol]``, compared as Python floats with
-          the same float64 limits (exact for those dtypes, as numpy's comparisons are; NaN
-          fails every comparison and the limits are finite, so inf fails too);
-        * a discrete action that is an integer in range: an integer scalar or an integer array
-          of the action's own shape, or with ``batch_of_one`` an integer array of shape ``(1,)``.
-
-        Everything else, valid or not, goes to the batch check, so one test of what a quick
-        valid action is serves both forms and cannot drift from the batch check's verdicts.
-        """
-        if self._quick_box:
-            a = action if type(action) is np.ndarray else np.asarray(action)
-            # Not longdouble: tolist() would not give Python floats (the batch check compares it
-            # exactly).
-            if a.dtype.char in "efd" and a.shape == (
-                self._one_action_shape if batch_of_one else self._action_shape
-            ):
-                if self._vector_action:  # (D,), or (1, D) whose one row holds the values
-                    values = a.tolist()
-                    if batch_of_one:
-                        values = values[0]
-                else:
-                    values = a.reshape(-1).tolist()
-                if all(map(operator.le, self._quick_low, values)) and all(
-                    map(operator.le, values, self._quick_high)
-                ):
-                    return
-        elif self.discrete:
-            kind = type(action)
-            if kind in _INTEGER_TYPES:
-                # A scalar is one unbatched action; a batch of one must be an array.
-                if not batch_of_one and 0 <= int(action) - self._action_start < self._n_choices:
-                    return
-            elif (
-                kind is np.ndarray
-                and action.shape == ((1,) if batch_of_one else ())
-                and action.dtype.kind in "iu"
-                and 0 <= action.item() - self._action_start < self._n_choices
-            ):
-                return
-        self.check_actions(action if batch_of_one else np.asarray(action)[None], 1)
-
-    def _internal_unchecked(self, actions: np.ndarray) -> np.ndarray:
-        """:meth:`_internal` of env-space actions that were validated already."""
-        a = np.asarray(actions)
-        if self.discrete:
-            return a.astype(np.int64).reshape(len(a)) - self._action_start
-        flat = a.reshape(len(a), -1)
-        return self._internal(flat if not self._squash else (flat - self._bias) * self._inv_scale)
-
-    def _internal(self, checked: np.ndarray) -> np.ndarray:
-        """What the belief learns from: indices, or pre-squash (atanh of the unit action)."""
-        if self.discrete or not self._squash:
-            return checked if self.discrete else checked.astype(np.float64)
-        return np.arctanh(np.clip(checked, -1.0 + _SQUASH_EPS, 1.0 - _SQUASH_EPS))
+        """Raise ``ValueError`` unless ``action`` is one valid action: unbatched, or with
+        ``batch_of_one`` shaped ``(1, *shape)``; the wrappers' per-step check, which accepts and
+        refuses exactly what :meth:`check_actions` does (see :meth:`ActionMap.check_one`)."""
+        self.actions.check_one(action, batch_of_one)
 
     def _check_categories(self, categories: Any) -> np.ndarray:
         k = np.asarray(categories)
@@ -783,43 +630,6 @@ class BeliefStore:
         if not self._shuffled:
             return {}
         return {"shuffle_rng": self._shuffle_rng.bit_generator.state}
-
-
-def _unit_rescaling(low: np.ndarray, high: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """``(scale, bias, 1 / scale)`` of a bounded Box, float64 per dimension: ``(a - bias) / scale``
-    maps ``[low, high]`` onto ``[-1, 1]``, the unit action that :meth:`BeliefStore._internal`
-    squashes.
-
-    Scale and bias are the half-width and centre computed in the space's own dtype, then
-    widened: the numbers the beliefs learn from stay those of earlier versions. (They are not
-    the bounds check's arithmetic, which works from the bounds in float64.) A dimension whose
-    scale has no finite reciprocal (zero width, or a float64 width so small that ``1 / scale``
-    overflows) carries no information and maps every value to 0: its ``1 / scale`` is 0, and a
-    zero-width dimension's bias is its bound (the centre, unless ``high + low`` overflowed).
-    A box whose width overflows the dtype has an infinite scale, and its values map to 0 too.
-    """
-    with np.errstate(over="ignore", divide="ignore"):
-        scale = ((high - low) / 2.0).astype(np.float64)
-        bias = ((high + low) / 2.0).astype(np.float64)
-        inv_scale = 1.0 / scale
-    inv_scale[~np.isfinite(inv_scale)] = 0.0
-    zero = scale == 0.0
-    bias[zero] = low[zero]
-    return scale, bias, inv_scale
-
-
-def _tolerance_limits(low: np.ndarray, high: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """The float64 limits ``low - tol`` and ``high + tol`` of a bounded Box's bounds check
-    (:meth:`BeliefStore.check_actions`), ``tol = max(atol, rtol * (high - low) / 2)``, clipped to
-    float64's finite range so that a comparison with them also refuses ``inf`` and NaN."""
-    low, high = low.astype(np.float64), high.astype(np.float64)
-    half_width = 0.5 * high - 0.5 * low  # (high - low) / 2, without overflow for any bounds
-    tol = np.maximum(_BOUND_ATOL, _BOUND_RTOL * half_width)
-    with np.errstate(over="ignore"):  # past float64's range: the clip brings it back
-        return (
-            np.maximum(low - tol, -_FLOAT64_MAX),
-            np.minimum(high + tol, _FLOAT64_MAX),
-        )
 
 
 def _name(path: Any) -> str:

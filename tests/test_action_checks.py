@@ -266,7 +266,7 @@ def _no_batch_check(store: BeliefStore, monkeypatch: pytest.MonkeyPatch) -> None
     def refuse(actions: Any, n: int) -> None:
         raise AssertionError(f"batch check called for {actions!r}")
 
-    monkeypatch.setattr(store, "check_actions", refuse)
+    monkeypatch.setattr(store.actions, "check_batch", refuse)
 
 
 @pytest.mark.parametrize("dtype", [np.float32, np.float64])
@@ -322,8 +322,10 @@ def test_vector_env_of_one_checks_its_actions_without_the_batch_check(
     )
     store = env.store
     calls: list[int] = []
-    batch = store.check_actions
-    monkeypatch.setattr(store, "check_actions", lambda a, n: (calls.append(n), batch(a, n))[1])
+    batch = store.actions.check_batch
+    monkeypatch.setattr(
+        store.actions, "check_batch", lambda a, n: (calls.append(n), batch(a, n))[1]
+    )
     env.reset(seed=0)
     env.single_action_space.seed(0)
     for _ in range(50):
