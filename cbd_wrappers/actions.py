@@ -78,7 +78,6 @@ class ActionMap:
         self._one_action_shape = (1, *self._action_shape)
         self._vector_action = len(self._action_shape) == 1
         self._action_start = int(getattr(action_space, "start", 0))
-        self._n_choices = int(getattr(action_space, "n", 0))
 
     def check_batch(self, actions: Any, n: int) -> np.ndarray:
         """Raise ``ValueError`` unless ``actions`` is a valid batch of ``n``; return them checked.
@@ -113,11 +112,11 @@ class ActionMap:
                 raise ValueError(f"discrete actions must be integers, got dtype {a.dtype}")
             idx = a.astype(np.int64) - self._action_start
             if n == 1:
-                bad = not 0 <= int(idx[0]) < self._n_choices
+                bad = not 0 <= int(idx[0]) < self.size
             else:
-                bad = n > 0 and (idx.min() < 0 or idx.max() >= self._n_choices)
+                bad = n > 0 and (idx.min() < 0 or idx.max() >= self.size)
             if bad:
-                first = a[(idx < 0) | (idx >= self._n_choices)][0]
+                first = a[(idx < 0) | (idx >= self.size)][0]
                 raise ValueError(f"action {first} is out of range for {self.action_space}")
             return idx
         if a.shape != (n, *self._action_shape):
@@ -177,13 +176,13 @@ class ActionMap:
             kind = type(action)
             if kind in _INTEGER_TYPES:
                 # A scalar is one unbatched action; a batch of one must be an array.
-                if not batch_of_one and 0 <= int(action) - self._action_start < self._n_choices:
+                if not batch_of_one and 0 <= int(action) - self._action_start < self.size:
                     return
             elif (
                 kind is np.ndarray
                 and action.shape == ((1,) if batch_of_one else ())
                 and action.dtype.kind in "iu"
-                and 0 <= action.item() - self._action_start < self._n_choices
+                and 0 <= action.item() - self._action_start < self.size
             ):
                 return
         self.check_batch(action if batch_of_one else np.asarray(action)[None], 1)
