@@ -45,7 +45,8 @@ from benchmarks.stats import (
     probability_of_improvement,
     stratified_bootstrap_ci,
 )
-from benchmarks.suites import Suite, get_suite
+from benchmarks.suites import TUNED_DIR, Suite, get_suite
+from benchmarks.tuned_section import tuned_section
 
 EVAL_KEY = "eval/episodic_return"
 SPS_KEY = "charts/SPS"
@@ -408,8 +409,10 @@ def build_report(
     reps: int = DEFAULT_REPS,
     commands: tuple[str, ...] = (),
     notes: str = "",
+    tuned_dir: str = TUNED_DIR,
 ) -> dict[str, Any]:
-    """Write REPORT.md, runs.csv and the PNGs; return the numbers in a dict."""
+    """Write REPORT.md, runs.csv and the PNGs; return the numbers in a dict. A tuned suite's
+    report lists the configurations in ``tuned_dir`` that its runs used."""
     os.makedirs(out_dir, exist_ok=True)
     results = collect(suite, runs_dir)
     budgets = {e.env_id: e.total_timesteps for e in suite.envs}
@@ -492,6 +495,7 @@ def build_report(
         stability = stability_stats(results, suite, envs, budgets, reps)
     perf = perf_table(results, suite, envs)
     categories_lines, categories = categories_section(suite, envs, poi)
+    tuned_lines = tuned_section(suite, envs, tuned_dir) if suite.tuned else []
 
     lines = _markdown(
         suite,
@@ -508,6 +512,7 @@ def build_report(
         stability=stability,
         perf=perf,
         categories_lines=categories_lines,
+        tuned_lines=tuned_lines,
     )
     with open(os.path.join(out_dir, "REPORT.md"), "w", encoding="utf-8") as fh:
         fh.write("\n".join(lines) + "\n")
@@ -539,6 +544,7 @@ def _markdown(
     stability: dict[str, Any] | None = None,
     perf: dict[str, dict[str, dict[str, Any]]] | None = None,
     categories_lines: list[str] | None = None,
+    tuned_lines: list[str] | None = None,
 ) -> list[str]:
     seeds = sorted({r.seed for r in results})
     expected = len(suite.runs())
@@ -614,7 +620,14 @@ def _markdown(
         cells = [fmt(table[env].get(variant.name, {}).get("sps", math.nan), 0) for env in envs]
         lines.append(f"| {variant.name} | " + " | ".join(cells) + " |")
     sps_ratio, sps_ratio_of_medians = sps_ratio
-    if sps_ratio:
+    if suite.tuned:  # each variant runs its own tuned settings: different workloads
+        lines += [
+            "",
+            "Each variant runs its own tuned configuration (batch size, network, updates per "
+            "step differ), so these SPS compare different workloads and say nothing about "
+            "CBD's own cost; `benchmarks/results/speed.md` measures that on equal settings.",
+        ]
+    elif sps_ratio:
         base = suite.baselines[0]
         lines += [
             "",
@@ -637,6 +650,7 @@ def _markdown(
     lines += categories_lines or []
     verdict = _verdict(suite, envs, table, poi)
     lines += ["## Verdict", ""] + verdict + [""]
+    lines += tuned_lines or []
     if notes:
         lines += [notes, ""]
     lines += ["Raw per-run numbers: [runs.csv](runs.csv)."]

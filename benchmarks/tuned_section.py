@@ -1,0 +1,126 @@
+"""The report's account of a fair suite's tuning: what each variant ran, and how it was chosen.
+
+PROTOCOL.md's wording rule asks every fair report to state the exact commands, that every tuned
+variant had the same number of trials, and which variants searched a larger space. This module
+writes that section from the exported configurations (``benchmarks/tuned/<env>/<variant>.json``)
+and the suite's own definition, so the report cannot drift from what the runner ran.
+
+Example:
+    >>> own_knobs("CBDQ"), own_knobs("DQN")
+    (['beta_final', 'beta_fraction', 'n_categories', 'smoothing', 'temperature_start'], [])
+"""
+
+from __future__ import annotations
+
+import shlex
+from typing import Any
+
+from benchmarks.suites import TUNED_DIR, Suite, TunedConfigError, load_tuned, resolve_tuned
+
+
+class _NameRecorder:
+    """A stand-in for an Optuna trial that records the names a search space asks for.
+
+    Categorical choices take their last option, so a space's conditional knobs (CBDQ's softmax
+    temperature) are asked for too."""
+
+    def __init__(self) -> None:
+        self.names: list[str] = []
+
+    def suggest_float(self, name: str, low: float, high: float, **_: Any) -> float:
+        self.names.append(name)
+        return low
+
+    def suggest_int(self, name: str, low: int, high: int, **_: Any) -> int:
+        self.names.append(name)
+        return low
+
+    def suggest_categorical(self, name: str, choices: Any) -> Any:
+        self.names.append(name)
+        return list(choices)[-1]
+
+
+def own_knobs(variant: str) -> list[str]:
+    """The names of the tuned ``variant``'s own knobs: searched on top of the shared space."""
+    from benchmarks.tune import SPACES  # tune imports the report: import it when called
+
+    recorder = _NameRecorder()
+    SPACES[variant][1](recorder)
+    return recorder.names
+
+
+def _config_cell(flags: dict[str, Any]) -> str:
+    def value(v: Any) -> str:
+        if isinstance(v, float):
+            return f"{v:.4g}"
+        if isinstance(v, list | tuple):
+            return "×".join(map(str, v))
+        return str(v)
+
+    return ", ".join(f"{name} {value(v)}" for name, v in flags.items())
+
+
+def tuned_section(suite: Suite, envs: list[str], root: str = TUNED_DIR) -> list[str]:
+    """Markdown lines: per env, each variant's configuration, its study and its command."""
+    tuned = [v for v in suite.variants if v.tuned_from == v.name]
+    larger = [(v.name, own_knobs(v.name)) for v in tuned]
+    larger = [(name, knobs) for name, knobs in larger if knobs]
+    lines = [
+        "## Tuned configurations",
+        "",
+        f"Every tuned variant ({', '.join(v.name for v in tuned)}) runs the best trial of its "
+        "own Optuna study, exported to `benchmarks/tuned/<env>/<variant>.json`; the studies of "
+        "one env have the same number of trials, seeds and budget (the columns below). The "
+        "variants with knobs of their own searched a larger space with those same trials: "
+        + "; ".join(f"{name} ({', '.join(knobs)})" for name, knobs in larger)
+        + ". The others searched the shared space only. An ablation is not tuned: it runs its "
+        "source's configuration with the one change named in its row.",
+        "",
+    ]
+    for env in envs:
+        lines += [
+            f"### {env}",
+            "",
+            "| Variant | Source | Trials | Tuning seeds | Tuning budget | Tuning AUC | Flags |",
+            "|---|---|---:|---|---:|---:|---|",
+        ]
+        commands = []
+        for variant in suite.variants:
+            run = next(r for r in suite.runs() if r.env.env_id == env and r.variant == variant)
+            try:
+                data = load_tuned(env, variant.tuned_from, root)
+                run = resolve_tuned(run, root)
+            except TunedConfigError as err:
+                lines.append(f"| {variant.name} | missing: {err} | | | | | |")
+                continue
+            if variant.tuned_from == variant.name:
+                seeds = ", ".join(map(str, data.get("seeds", [])))
+                best = float(data.get("best_value", float("nan")))
+                study = f"{data.get('complete_trials', '?')} | {seeds} | "
+                study += f"{data.get('total_timesteps', 0):,} | {best:.2f}"
+                flags = _config_cell(data["flags"])
+                lines.append(f"| {variant.name} | own study | {study} | {flags} |")
+            else:  # an ablation: its source's configuration and its one change, not tuned
+                changed = ", ".join(f"{k} {v}" for k, v in variant.overrides)
+                extra = " ".join(a for a in variant.args if a != "--cbd")
+                change = ", ".join(x for x in (changed, extra) if x)
+                lines.append(
+                    f"| {variant.name} | {variant.tuned_from}'s configuration | – | – | – | – | "
+                    f"{change} |"
+                )
+            out = f"benchmarks/runs/{suite.name}/{run.env.slug}/{variant.slug}"
+            command = run.command("python", out)
+            command[command.index("--seed") + 1] = "SEED"
+            command[command.index("--run-name") + 1] = "seedSEED"
+            commands.append(shlex.join(command))
+        lines += [
+            "",
+            f"Commands (SEED is each of {suite.seeds[0]}–{suite.seeds[-1]}; "
+            "`python -m benchmarks.run` runs them with `OMP_NUM_THREADS=1`, two at a time):",
+            "",
+            "```",
+            *commands,
+            "```",
+            "",
+        ]
+    return lines
