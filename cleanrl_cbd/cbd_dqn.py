@@ -275,7 +275,8 @@ def evaluate(
     def policy(obs: np.ndarray) -> np.ndarray:
         return q_network(torch.as_tensor(obs, device=device)).argmax(dim=1).cpu().numpy() + start
 
-    return np.asarray(common.first_episode_returns(envs, policy, seed))
+    with common.OneThread(enabled=not q_network.pixels):  # a few rows per forward
+        return np.asarray(common.first_episode_returns(envs, policy, seed))
 
 
 def default_run_name(args: Args) -> str:
@@ -291,8 +292,7 @@ def main(args: Args) -> dict[str, Any]:
     common.seed_everything(args.seed, args.torch_deterministic, args.threads)
     device = common.pick_device(args.cuda)
     # ε, exploratory actions and replay indices: one generator, identically with and without CBD
-    rng = np.random.default_rng(args.seed)
-    eval_seed = args.seed + 100_000
+    rng, eval_seed = np.random.default_rng(args.seed), args.seed + 100_000
     env_kwargs = parse_env_kwargs(args.env_kwargs)
 
     if args.eval_only:  # on envs with the model's own --env-kwargs (unless given), --frame-stack
@@ -384,7 +384,7 @@ def main(args: Args) -> dict[str, Any]:
         else:  # the uniform draw itself (what eq. 7 gives at β = 0), without torch's overhead
             actions = np.minimum((uniforms * n_actions).astype(np.int64), n_actions - 1)
         if not explore_mask.all():  # no Q-network forward when every env explores
-            with torch.no_grad():
+            with torch.no_grad(), common.OneThread(enabled=not pixels):
                 greedy = q_network(torch.as_tensor(obs, device=device)).argmax(dim=1).cpu().numpy()
             actions = np.where(explore_mask, actions, greedy)
         actions = actions + action_start

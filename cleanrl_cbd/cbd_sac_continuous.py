@@ -228,7 +228,8 @@ def evaluate(
             action = torch.tanh(mean) * actor.action_scale + actor.action_bias
         return action.cpu().numpy().reshape(len(obs), *envs.single_action_space.shape)
 
-    return common.first_episode_returns(envs, policy, seed)
+    with common.OneThread():  # a few rows per forward: see OneThread
+        return common.first_episode_returns(envs, policy, seed)
 
 
 def make_eval_envs(env_id: str, n: int) -> gym.vector.VectorEnv:
@@ -345,7 +346,7 @@ def main(args: Args) -> dict[str, Any]:
         if global_step < args.learning_starts:
             actions = envs.action_space.sample()
         else:
-            with torch.no_grad():
+            with torch.no_grad(), common.OneThread():
                 obs_t = torch.as_tensor(obs, dtype=torch.float32, device=device)
                 # The wrapper has categorised obs already: no second call per step.
                 k = infos["cbd"]["category"] if store is not None else categorize(None, obs)

@@ -145,6 +145,40 @@ def seed_everything(seed: int, torch_deterministic: bool = True, threads: int = 
         torch.set_num_threads(threads)
 
 
+class OneThread:
+    """Run a block on one intra-op torch thread, then give torch back its thread count.
+
+    Acting and evaluation forward a few observations at a time. An MLP's products are then too
+    small to share, and with two threads each one waits for torch's second thread to wake: a
+    256-256 Q-network's one-row forward took about 100 µs inside the training loop on 2 cores
+    and 40 µs on one thread (``benchmarks/results/speed-checks/acting-one-thread.md``). Training
+    batches keep every thread, and so do convolutions on frames (``enabled=False``), which are
+    big enough to share. Setting the count costs well under a microsecond.
+
+    Example:
+        >>> n = torch.get_num_threads()
+        >>> with OneThread():
+        ...     inside = torch.get_num_threads()
+        >>> inside, torch.get_num_threads() == n
+        (1, True)
+    """
+
+    __slots__ = ("_enabled", "_saved")
+
+    def __init__(self, enabled: bool = True) -> None:
+        self._enabled = enabled
+        self._saved = 1
+
+    def __enter__(self) -> None:
+        self._saved = torch.get_num_threads() if self._enabled else 1
+        if self._saved != 1:
+            torch.set_num_threads(1)
+
+    def __exit__(self, *exc: object) -> None:
+        if self._saved != 1:
+            torch.set_num_threads(self._saved)
+
+
 def pick_device(cuda: bool) -> torch.device:
     return torch.device("cuda" if cuda and torch.cuda.is_available() else "cpu")
 

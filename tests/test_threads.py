@@ -62,3 +62,48 @@ def test_thread_limit_is_configurable_on_the_store():
     assert store.threads is None
     store.threads = 2
     assert store.threads == 2
+
+
+def test_one_thread_acts_on_one_thread_and_restores_the_count() -> None:
+    import torch
+
+    from cleanrl_cbd.common import OneThread
+
+    saved = torch.get_num_threads()
+    try:
+        torch.set_num_threads(2)
+        with OneThread():
+            assert torch.get_num_threads() == 1
+        assert torch.get_num_threads() == 2
+        with pytest.raises(RuntimeError), OneThread():
+            raise RuntimeError("inside")
+        assert torch.get_num_threads() == 2  # restored on the way out of an error too
+        with OneThread(enabled=False):
+            assert torch.get_num_threads() == 2
+        with OneThread(), OneThread():  # nested uses restore what they found
+            assert torch.get_num_threads() == 1
+        assert torch.get_num_threads() == 2
+    finally:
+        torch.set_num_threads(saved)
+
+
+def test_a_one_row_forward_gives_the_same_numbers_on_one_thread_as_on_two() -> None:
+    import torch
+    import torch.nn as nn
+
+    from cleanrl_cbd.common import OneThread
+
+    torch.manual_seed(0)
+    net = nn.Sequential(nn.Linear(4, 256), nn.ReLU(), nn.Linear(256, 256), nn.ReLU())
+    net.append(nn.Linear(256, 2))
+    rows = torch.randn(300, 4)
+    saved = torch.get_num_threads()
+    try:
+        torch.set_num_threads(2)
+        with torch.no_grad():
+            two = torch.cat([net(rows[i : i + 1]) for i in range(len(rows))])
+            with OneThread():
+                one = torch.cat([net(rows[i : i + 1]) for i in range(len(rows))])
+    finally:
+        torch.set_num_threads(saved)
+    assert torch.equal(one, two)
