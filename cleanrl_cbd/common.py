@@ -149,11 +149,12 @@ class OneThread:
     """Run a block on one intra-op torch thread, then give torch back its thread count.
 
     Acting and evaluation forward a few observations at a time. An MLP's products are then too
-    small to share, and with two threads each one waits for torch's second thread to wake: a
-    256-256 Q-network's one-row forward took about 100 µs inside the training loop on 2 cores
-    and 40 µs on one thread (``benchmarks/results/speed-checks/acting-one-thread.md``). Training
+    small to share, and with two threads each one waits for torch's second thread, which on
+    busy cores is often descheduled: a 256-256 Q-network's one-row forward took 0.5-3 ms on two
+    threads and 0.1 ms on one while other runs kept both cores busy, and about the same either
+    way on a quiet machine (``benchmarks/results/speed-checks/acting-one-thread.md``). Training
     batches keep every thread, and so do convolutions on frames (``enabled=False``), which are
-    big enough to share. Setting the count costs well under a microsecond.
+    big enough to share. Setting the count costs under a microsecond.
 
     Example:
         >>> n = torch.get_num_threads()
