@@ -71,11 +71,21 @@ class FlatParameters:
 
     def clip_grad_norm_(self, max_norm: float) -> torch.Tensor:
         """``torch.nn.utils.clip_grad_norm_`` on the flat gradient: scale it by
-        ``min(1, max_norm / (norm + 1e-6))``; returns the norm before scaling."""
+        ``min(1, max_norm / (norm + 1e-6))``; returns the norm before scaling.
+
+        On the CPU a gradient within bounds is left as it is rather than multiplied by exactly 1
+        (the same numbers): a multiply over the whole flat gradient is one of the few ops of an
+        update big enough to be split across threads, and on busy cores waiting for the second
+        thread cost more than the update's arithmetic. A NaN norm still scales by NaN.
+        """
         if self.grad is None:
             raise RuntimeError("these parameters were flattened without gradients")
         norm = torch.linalg.vector_norm(self.grad)
-        self.grad.mul_(torch.clamp(max_norm / (norm + 1e-6), max=1.0))
+        coef = max_norm / (norm + 1e-6)
+        if self.grad.device.type != "cpu":  # no host sync on an accelerator
+            self.grad.mul_(torch.clamp(coef, max=1.0))
+        elif not coef.item() >= 1.0:
+            self.grad.mul_(coef)
         return norm
 
     @torch.no_grad()

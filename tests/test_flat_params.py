@@ -78,6 +78,22 @@ def test_clip_scales_by_hand_computed_factor() -> None:
     assert torch.equal(flat.grad, torch.tensor([0.3, 0.0, 0.4]))
 
 
+@pytest.mark.parametrize(
+    "grad",
+    [[0.3, 0.0, 0.4], [3.0, -0.0, 4.0], [1e30, 2.0, 3.0], [float("nan"), 1.0, 2.0]],
+    ids=["within", "above", "huge", "nan"],
+)
+def test_clip_gives_the_clamped_multiply_bit_for_bit(grad: list[float]) -> None:
+    flat = FlatParameters(nn.Linear(2, 1))
+    flat.grad.copy_(torch.tensor(grad))
+    norm = torch.linalg.vector_norm(flat.grad)
+    expected = flat.grad * torch.clamp(1.0 / (norm + 1e-6), max=1.0)  # the unskipped formula
+    flat.clip_grad_norm_(1.0)
+    assert torch.equal(flat.grad.isnan(), expected.isnan())
+    assert torch.equal(flat.grad.nan_to_num(), expected.nan_to_num())
+    assert torch.equal(flat.grad.signbit(), expected.signbit())
+
+
 def test_gradients_stay_views_of_the_flat_buffer_after_backward_and_zero_grad() -> None:
     net = _mlp((4, 8, 2))
     flat = FlatParameters(net)
