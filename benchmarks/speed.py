@@ -201,6 +201,8 @@ def dqn_configs(b: Budgets) -> list[Config]:
         Config("dqn-defaults", "dqn", "off", (script, *budget, "--no-cbd"), steps),
         Config("dqn-defaults", "dqn", "sb3", steps=steps, sb3=sb3),
         Config("dqn-defaults", "dqn", "cleanrl", clean, steps),
+        # The same with one torch thread (the advice for busy machines): whether two help.
+        Config("dqn-defaults-1-thread", "dqn", "cbd", (script, *budget, "--threads", "1"), steps),
     ]
 
 
@@ -522,6 +524,14 @@ def ratio_specs() -> list[RatioSpec]:
                 f"{setting}/off", f"{setting}/sb3", None, f"cbd_dqn --no-cbd / SB3 DQN, {what}"
             ),
         ]
+    specs.append(
+        RatioSpec(
+            "dqn-defaults-1-thread/cbd",
+            "dqn-defaults/cbd",
+            None,
+            "cbd_dqn --threads 1 / torch's default threads, script defaults",
+        )
+    )
     for env_id in SAC_ENVS:
         s = f"sac-{env_id}"
         specs += [

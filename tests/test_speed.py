@@ -20,6 +20,8 @@ def test_configs_cover_the_issue() -> None:
     # The main job is the script with nothing changed.
     assert by_name[speed.MAIN_JOB].argv == ("cleanrl_cbd/cbd_dqn.py",)
     assert by_name["dqn-defaults/off"].argv == ("cleanrl_cbd/cbd_dqn.py", "--no-cbd")
+    one_thread = ("cleanrl_cbd/cbd_dqn.py", "--threads", "1")
+    assert by_name["dqn-defaults-1-thread/cbd"].argv == one_thread
     # CleanRL's DQN settings: 500 env steps between target copies = 50 gradient steps.
     argv = list(by_name["dqn-cleanrl/off"].argv)
     value = lambda flag: argv[argv.index(flag) + 1]
