@@ -496,14 +496,20 @@ def load_tuned(
     return data
 
 
-def resolve_tuned(run: Run, root: str = TUNED_DIR, allow_off_protocol: bool = False) -> Run:
+def resolve_tuned(
+    run: Run,
+    root: str = TUNED_DIR,
+    allow_off_protocol: bool = False,
+    data: dict[str, Any] | None = None,
+) -> Run:
     """The run with its tuned flags: the configuration of ``run.variant.tuned_from`` on the
     run's env, with the variant's ``overrides`` on top. A variant tuned from nothing is returned
-    unchanged."""
+    unchanged. ``data``: that configuration's file, already read with :func:`load_tuned`."""
     variant = run.variant
     if not variant.tuned_from:
         return run
-    data = load_tuned(run.env.env_id, variant.tuned_from, root, allow_off_protocol)
+    if data is None:
+        data = load_tuned(run.env.env_id, variant.tuned_from, root, allow_off_protocol)
     config = {**data["flags"], **dict(variant.overrides)}
     return replace(run, tuned_args=config_flags(config))
 

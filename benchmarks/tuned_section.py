@@ -15,7 +15,14 @@ from __future__ import annotations
 import shlex
 from typing import Any
 
-from benchmarks.suites import TUNED_DIR, Suite, TunedConfigError, load_tuned, resolve_tuned
+from benchmarks.suites import (
+    TUNED_DIR,
+    Run,
+    Suite,
+    TunedConfigError,
+    load_tuned,
+    resolve_tuned,
+)
 
 
 class _NameRecorder:
@@ -77,6 +84,9 @@ def tuned_section(suite: Suite, envs: list[str], root: str = TUNED_DIR) -> list[
         "source's configuration with the one change named in its row.",
         "",
     ]
+    first_runs: dict[tuple[str, str], Run] = {}
+    for run in suite.runs():
+        first_runs.setdefault((run.env.env_id, run.variant.name), run)
     for env in envs:
         lines += [
             f"### {env}",
@@ -86,10 +96,10 @@ def tuned_section(suite: Suite, envs: list[str], root: str = TUNED_DIR) -> list[
         ]
         commands = []
         for variant in suite.variants:
-            run = next(r for r in suite.runs() if r.env.env_id == env and r.variant == variant)
+            run = first_runs[(env, variant.name)]
             try:
                 data = load_tuned(env, variant.tuned_from, root)
-                run = resolve_tuned(run, root)
+                run = resolve_tuned(run, root, data=data)
             except TunedConfigError as err:
                 lines.append(f"| {variant.name} | missing: {err} | | | | | |")
                 continue
@@ -102,7 +112,11 @@ def tuned_section(suite: Suite, envs: list[str], root: str = TUNED_DIR) -> list[
                 lines.append(f"| {variant.name} | own study | {study} | {flags} |")
             else:  # an ablation: its source's configuration and its one change, not tuned
                 changed = ", ".join(f"{k} {v}" for k, v in variant.overrides)
-                extra = " ".join(a for a in variant.args if a != "--cbd")
+                source = suite.variant(variant.tuned_from).args
+                own = variant.args
+                if own[: len(source)] == source:  # the flags it adds to its source's
+                    own = own[len(source) :]
+                extra = " ".join(own)
                 change = ", ".join(x for x in (changed, extra) if x)
                 lines.append(
                     f"| {variant.name} | {variant.tuned_from}'s configuration | – | – | – | – | "

@@ -358,10 +358,10 @@ def main(args: Args) -> dict[str, Any]:
     episodes = common.EpisodeLog(logger)
     progress = common.Progress(args.total_timesteps, args.progress)
     start_time, eval_time = time.time(), 0.0
-    global_step, n_gradient_steps = 0, 0
-    next_train = args.learning_starts
+    global_step, n_gradient_steps, next_train = 0, 0, args.learning_starts
     next_eval = args.eval_every if args.eval_every > 0 else args.total_timesteps + 1
     last_eval = float("nan")
+    one_thread = common.OneThread(enabled=not pixels)  # for acting: see OneThread
 
     # TRY NOT TO MODIFY: start the game
     obs, info = envs.reset(seed=args.seed)
@@ -384,7 +384,7 @@ def main(args: Args) -> dict[str, Any]:
         else:  # the uniform draw itself (what eq. 7 gives at β = 0), without torch's overhead
             actions = np.minimum((uniforms * n_actions).astype(np.int64), n_actions - 1)
         if not explore_mask.all():  # no Q-network forward when every env explores
-            with torch.no_grad(), common.OneThread(enabled=not pixels):
+            with torch.no_grad(), one_thread:
                 greedy = q_network(torch.as_tensor(obs, device=device)).argmax(dim=1).cpu().numpy()
             actions = np.where(explore_mask, actions, greedy)
         actions = actions + action_start

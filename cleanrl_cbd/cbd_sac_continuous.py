@@ -334,6 +334,7 @@ def main(args: Args) -> dict[str, Any]:
     num_iterations = args.total_timesteps // args.num_envs
     progress = common.Progress(num_iterations * args.num_envs)
     n_updates, global_step, last_eval, last_log, start = 0, 0, 0, -100, 0
+    one_thread = common.OneThread()  # for acting: see OneThread
     if args.resume:  # everything above was built as at the start; now the checkpoint's state
         v = ckpt.resume(live, envs, store)
         n_updates, last_eval, last_log = v["updates"], v["last_eval"], v["last_log"]
@@ -346,7 +347,7 @@ def main(args: Args) -> dict[str, Any]:
         if global_step < args.learning_starts:
             actions = envs.action_space.sample()
         else:
-            with torch.no_grad(), common.OneThread():
+            with torch.no_grad(), one_thread:
                 obs_t = torch.as_tensor(obs, dtype=torch.float32, device=device)
                 # The wrapper has categorised obs already: no second call per step.
                 k = infos["cbd"]["category"] if store is not None else categorize(None, obs)

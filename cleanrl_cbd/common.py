@@ -154,7 +154,8 @@ class OneThread:
     threads and 0.1 ms on one while other runs kept both cores busy, and about the same either
     way on a quiet machine (``benchmarks/results/speed-checks/acting-one-thread.md``). Training
     batches keep every thread, and so do convolutions on frames (``enabled=False``), which are
-    big enough to share. Setting the count costs under a microsecond.
+    big enough to share. Setting the count costs under a microsecond. One instance may be
+    entered again and again (a script builds one before its loop), but not while it is inside.
 
     Example:
         >>> n = torch.get_num_threads()
