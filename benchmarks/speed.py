@@ -17,6 +17,7 @@ them. The report (markdown) and the raw data (JSON, same name) go to ``--out``.
 Example:
     python -m benchmarks.speed                                  # everything, 3 repeats
     python -m benchmarks.speed --only dqn,main --repeats 5
+    python -m benchmarks.speed --only goals --repeats 8             # what the goals read, with CIs
     python -m benchmarks.speed --quick --only dqn-cleanrl --no-anchors --out /tmp/speed.md
 """
 
@@ -41,6 +42,8 @@ import time
 from collections.abc import Iterable, Sequence
 from dataclasses import asdict, dataclass, field
 from typing import Any, Literal
+
+import numpy as np
 
 # As in benchmarks/run.py; importing that module loads cbd_wrappers, which would add to the wall
 # clock of the SB3 children (they run this module).
@@ -247,11 +250,22 @@ def all_configs(quick: bool = False) -> list[Config]:
     return [*dqn_configs(b), *sac_configs(b), *ppo_configs(b)]
 
 
+def goal_configs() -> set[str]:
+    """The configurations that a goal reads: both sides of every ratio with a goal, and the
+    main job (what ``--only goals`` runs)."""
+    names = {MAIN_JOB}
+    for spec in ratio_specs():
+        if spec.goal is not None:
+            names |= {spec.num, spec.den}
+    return names
+
+
 def select(configs: Iterable[Config], only: Sequence[str], anchors: bool = True) -> list[Config]:
-    """Configurations whose group, setting, name or tag is in ``only`` (all when empty)."""
-    chosen = []
+    """Configurations whose group, setting, name or tag is in ``only`` (all when empty);
+    ``goals`` names those of :func:`goal_configs`."""
+    chosen, goals = [], goal_configs()
     for c in configs:
-        names = {c.group, c.setting, c.name, *c.tags}
+        names = {c.group, c.setting, c.name, *c.tags} | ({"goals"} if c.name in goals else set())
         if only and not names & set(only):
             continue
         if not anchors and c.impl in ("sb3", "cleanrl"):
@@ -550,33 +564,80 @@ def ratio_specs() -> list[RatioSpec]:
     return specs
 
 
-def status(value: float, goal: float | None, at_least: bool = True) -> str:
-    """``met``, ``missed``, ``n/a`` (no goal) or ``not measured``.
+def status(
+    value: float, goal: float | None, at_least: bool = True, ci: tuple[float, float] | None = None
+) -> str:
+    """``met``, ``missed``, ``not shown`` (the CI holds the goal), ``n/a`` (no goal) or ``not
+    measured``. With a CI the whole interval decides; without one (too few rounds) the value.
 
     >>> status(0.97, 0.95), status(0.9, 0.95), status(float("nan"), 0.95), status(1.2, None)
     ('met', 'missed', 'not measured', 'n/a')
+    >>> status(0.97, 0.95, ci=(0.96, 0.99)), status(0.97, 0.95, ci=(0.93, 0.99))
+    ('met', 'not shown')
+    >>> status(70.0, 75.0, at_least=False, ci=(66.0, 77.0))
+    'not shown'
     """
     if not math.isfinite(value):
         return "not measured"
     if goal is None:
         return "n/a"
-    return "met" if (value >= goal if at_least else value <= goal) else "missed"
+    if ci is None:
+        return "met" if (value >= goal if at_least else value <= goal) else "missed"
+    low, high = ci
+    if at_least:
+        return "met" if low >= goal else "missed" if high < goal else "not shown"
+    return "met" if high <= goal else "missed" if low > goal else "not shown"
 
 
-def compute_ratios(summary: dict[str, dict[str, Any]]) -> list[dict[str, Any]]:
-    """Every ratio whose two configurations were run, from the medians of this run."""
+def paired_sps(runs: Sequence[Measurement], num: str, den: str) -> tuple[list[float], list[float]]:
+    """The SPS of ``num`` and of ``den`` in each round where both ran and reported one."""
+    by_round: dict[int, dict[str, float]] = {}
+    for m in runs:
+        if m.ok and m.sps is not None and math.isfinite(m.sps) and m.config in (num, den):
+            by_round.setdefault(m.repeat, {})[m.config] = float(m.sps)
+    pairs = [r for _, r in sorted(by_round.items()) if len(r) == 2]
+    return [r[num] for r in pairs], [r[den] for r in pairs]
+
+
+def _ratio_of_medians(a: Any, b: Any, axis: int = -1) -> Any:
+    return np.median(a, axis=axis) / np.median(b, axis=axis)
+
+
+def _median_of(a: Any, axis: int = -1) -> Any:
+    return np.median(a, axis=axis)
+
+
+def ratio_ci(num_sps: Sequence[float], den_sps: Sequence[float]) -> tuple[float, float] | None:
+    """The 95% CI of the ratio of median SPS, rounds resampled in pairs; None below
+    ``MIN_RUNS_FOR_CI`` rounds (no interval is printed as if it meant 95%)."""
+    from benchmarks.stats import MIN_RUNS_FOR_CI, bootstrap_ci
+
+    if len(num_sps) < MIN_RUNS_FOR_CI:
+        return None
+    return bootstrap_ci(_ratio_of_medians, num_sps, den_sps, paired=True)
+
+
+def compute_ratios(
+    summary: dict[str, dict[str, Any]], runs: Sequence[Measurement] = ()
+) -> list[dict[str, Any]]:
+    """Every ratio whose two configurations were run, from the medians of this run, with its
+    paired-round CI where ``runs`` hold enough rounds of both (see :func:`ratio_ci`)."""
     rows = []
     for spec in ratio_specs():
         if spec.num not in summary or spec.den not in summary:
             continue
         num, den = summary[spec.num], summary[spec.den]
         value = ratio(num["median_sps"], den["median_sps"])
+        num_sps, den_sps = paired_sps(runs, spec.num, spec.den)
+        ci = ratio_ci(num_sps, den_sps) if math.isfinite(value) else None
         rows.append(
             {
                 **asdict(spec),
                 "ratio": value,
+                "ci": ci,
+                "n_rounds": len(num_sps),
                 "wall_ratio": ratio(den["median_wall_s"], num["median_wall_s"]),
-                "status": status(value, spec.goal),
+                "status": status(value, spec.goal, ci=ci),
             }
         )
     return rows
@@ -586,13 +647,19 @@ def main_job_goal(summary: dict[str, dict[str, Any]]) -> dict[str, Any] | None:
     """The main job's goal: median wall time <= 75 s; its final eval return beside it."""
     if MAIN_JOB not in summary:
         return None
+    from benchmarks.stats import MIN_RUNS_FOR_CI, bootstrap_ci
+
+    walls = summary[MAIN_JOB]["wall_s"]
     wall = summary[MAIN_JOB]["median_wall_s"]
+    ci = bootstrap_ci(_median_of, walls) if len(walls) >= MIN_RUNS_FOR_CI else None
     return {
         "config": MAIN_JOB,
         "median_wall_s": wall,
+        "ci": ci,
+        "n_rounds": len(walls),
         "goal_s": MAIN_WALL_GOAL_S,
         "median_eval_return": summary[MAIN_JOB]["median_eval_return"],
-        "status": status(wall, MAIN_WALL_GOAL_S, at_least=False),
+        "status": status(wall, MAIN_WALL_GOAL_S, at_least=False, ci=ci),
     }
 
 
@@ -667,6 +734,17 @@ SETTINGS_NOTES = [
 ]
 
 
+def _ci_cell(row: dict[str, Any], digits: int) -> str:
+    """``[low, high] (n)``, or why there is no interval."""
+    n = row.get("n_rounds")
+    if n is None:
+        return ""
+    ci = row.get("ci")
+    if not ci or not all(isinstance(v, float) and math.isfinite(v) for v in ci):
+        return f"no CI ({n} rounds)"
+    return f"[{ci[0]:.{digits}f}, {ci[1]:.{digits}f}] ({n})"
+
+
 def render_markdown(data: dict[str, Any]) -> str:
     """The report: machine, command, per-configuration speeds, ratios and goals, commands."""
     m = data["machine"]
@@ -688,6 +766,12 @@ def render_markdown(data: dict[str, Any]) -> str:
         "excluded), CleanRL's last `SPS: N`, SB3's steps over the seconds of `learn()`. "
         "**Ratios use the median SPS**; *wall* is the whole process (start-up, imports and final "
         "evaluation included), and the wall ratio is the inverse ratio of median wall seconds.",
+        "- **CI**: a 95% percentile bootstrap of the SPS ratio (10,000 resamples, seed 0) with "
+        "the rounds resampled in pairs (scipy's `bootstrap`, `paired=True`), so that what a round "
+        "shares cancels; the main job's is that of its median wall seconds. With a CI a goal is "
+        "*met* only when the whole interval clears it, *missed* when the whole interval falls "
+        "short, and *not shown* otherwise. Below 5 rounds no CI is printed and the status reads "
+        "the median alone.",
     ]
     if data["quick"]:
         lines.append("- **--quick**: tiny budgets for testing; these numbers mean nothing.")
@@ -712,21 +796,22 @@ def render_markdown(data: dict[str, Any]) -> str:
         "",
         "## Ratios and goals",
         "",
-        "| ratio | SPS ratio | wall ratio | goal | status |",
-        "|---|---:|---:|---:|---|",
+        "| ratio | SPS ratio | 95% CI (rounds) | wall ratio | goal | status |",
+        "|---|---:|---|---:|---:|---|",
     ]
     for r in data["ratios"]:
         goal = "" if r["goal"] is None else f">= {r['goal']:.2f}"
         lines.append(
-            f"| {r['label']} | {_num(r['ratio'], 3)} | {_num(r['wall_ratio'], 3)} | {goal} "
-            f"| {r['status']} |"
+            f"| {r['label']} | {_num(r['ratio'], 3)} | {_ci_cell(r, 3)} "
+            f"| {_num(r['wall_ratio'], 3)} | {goal} | {r['status']} |"
         )
     main_goal = data.get("main_job")
     if main_goal is not None:
         lines.append(
             f"| main job `python cleanrl_cbd/cbd_dqn.py`: median wall s (final eval return "
-            f"{_num(main_goal['median_eval_return'], 1)}) | | {_num(main_goal['median_wall_s'], 1)}"
-            f" | <= {main_goal['goal_s']:.0f} s | {main_goal['status']} |"
+            f"{_num(main_goal['median_eval_return'], 1)}) | | {_ci_cell(main_goal, 1)} "
+            f"| {_num(main_goal['median_wall_s'], 1)} | <= {main_goal['goal_s']:.0f} s "
+            f"| {main_goal['status']} |"
         )
     lines += ["", *SETTINGS_NOTES, ""]
     lines += [
@@ -801,8 +886,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--only",
         default="",
-        help="comma-separated groups (dqn, sac, ppo, main), settings (e.g. dqn-cleanrl, "
-        "sac-Humanoid-v5) or configurations (e.g. dqn-cleanrl/cbd); default: all",
+        help="comma-separated groups (dqn, sac, ppo, main, goals: what the goals read), settings "
+        "(e.g. dqn-cleanrl, sac-Humanoid-v5) or configurations (e.g. dqn-cleanrl/cbd); "
+        "default: all",
     )
     parser.add_argument("--repeats", type=int, default=3, help="rounds over all configurations")
     parser.add_argument("--quick", action="store_true", help="tiny budgets (for testing)")
@@ -866,7 +952,7 @@ def main(argv: list[str] | None = None) -> int:
         ],
         "runs": [asdict(m) for m in runs],
         "summary": summary,
-        "ratios": compute_ratios(summary),
+        "ratios": compute_ratios(summary, runs),
         "main_job": main_job_goal(summary),
     }
     json_path = write_outputs(data, args.out)

@@ -5,7 +5,7 @@ P(improvement) and its CI into "better", "worse" or "no difference shown at this
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 
 import numpy as np
 
@@ -66,6 +66,46 @@ def stratified_bootstrap_ci(
         np.random.set_state(state)  # noqa: NPY002
     low, high = np.asarray(intervals["x"], dtype=np.float64).reshape(2)
     return float(low), float(high)
+
+
+def bootstrap_ci(
+    statistic: Callable[..., np.ndarray],
+    *samples: Sequence[float],
+    paired: bool = False,
+    reps: int = DEFAULT_REPS,
+    confidence: float = 0.95,
+    seed: int = DEFAULT_BOOTSTRAP_SEED,
+) -> tuple[float, float]:
+    """Percentile CI of ``statistic(*samples, axis=-1)`` from scipy's ``bootstrap``.
+
+    ``paired=True`` resamples the i-th values of all samples together: for measurements taken
+    side by side, such as two programs timed in the same round, so that what a round shares
+    cancels in their ratio.
+
+    Example:
+        >>> ratio = lambda a, b, axis: np.median(a, axis=axis) / np.median(b, axis=axis)
+        >>> low, high = bootstrap_ci(ratio, [9, 10, 11, 12, 13], [10, 10, 10, 12, 13], paired=True)
+        >>> bool(0.8 < low <= 1.0 <= high < 1.2)
+        True
+    """
+    from scipy.stats import bootstrap
+
+    arrays = tuple(np.asarray(s, dtype=np.float64) for s in samples)
+    if not arrays or any(a.ndim != 1 for a in arrays):
+        raise ValueError(f"bootstrap_ci needs 1-D samples, got shapes {[a.shape for a in arrays]}")
+    if paired and len({a.shape for a in arrays}) != 1:
+        raise ValueError(f"paired samples need equal lengths, got {[len(a) for a in arrays]}")
+    result = bootstrap(
+        arrays,
+        statistic,
+        paired=paired,
+        vectorized=True,
+        n_resamples=reps,
+        confidence_level=confidence,
+        method="percentile",
+        rng=np.random.default_rng(seed),
+    )
+    return float(result.confidence_interval.low), float(result.confidence_interval.high)
 
 
 def poi_words(p: float, ci: tuple[float, float], n: tuple[int, int]) -> str:

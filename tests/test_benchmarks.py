@@ -402,6 +402,26 @@ def test_rliable_library_imports_and_gives_the_ci() -> None:
     assert 0.0 <= low <= high <= 1.0
 
 
+def test_bootstrap_ci_is_scipys_paired_percentile_bootstrap() -> None:
+    from scipy.stats import bootstrap
+
+    x, y = [3.0, 1.0, 4.0, 1.0, 5.0, 9.0], [2.0, 6.0, 5.0, 3.0, 5.0, 8.0]
+    diff = lambda a, b, axis: np.mean(a, axis=axis) - np.mean(b, axis=axis)
+    ours = stats.bootstrap_ci(diff, x, y, paired=True, reps=2_000, seed=3)
+    ref = bootstrap(
+        (np.array(x), np.array(y)), diff, paired=True, n_resamples=2_000, method="percentile",
+        rng=np.random.default_rng(3),
+    ).confidence_interval  # fmt: skip
+    assert ours == pytest.approx((ref.low, ref.high))
+    assert stats.bootstrap_ci(diff, x, y, paired=True, reps=2_000, seed=3) == ours  # seeded
+    # Paired: a shift shared by both samples cancels, so the CI of the difference is a point.
+    shared = [v + 100.0 * i for i, v in enumerate(x)]
+    low, high = stats.bootstrap_ci(diff, shared, [v - 1.0 for v in shared], paired=True)
+    assert low == pytest.approx(1.0) and high == pytest.approx(1.0)
+    with pytest.raises(ValueError, match="equal lengths"):
+        stats.bootstrap_ci(diff, x, y[:5], paired=True)
+
+
 def test_auc_and_torn_lines(tmp_path: Path) -> None:
     r = report.RunResult("E", "V", 0, "", np.array([10, 20]), np.array([2.0, 4.0]), 1.0, True)
     assert r.auc(20) == pytest.approx((10 * 2 + 10 * 3) / 20)

@@ -167,3 +167,73 @@ def test_every_other_round_runs_in_reverse(monkeypatch) -> None:
     assert len(names) == 4 and len(runs) == 12
     rounds = [[n for r, n in seen if r == k] for k in range(3)]
     assert rounds == [names, names[::-1], names]
+
+
+def test_goals_selects_what_the_goals_read() -> None:
+    chosen = {c.name for c in speed.select(speed.all_configs(), ["goals"])}
+    assert speed.MAIN_JOB in chosen and "dqn-cleanrl/cleanrl" in chosen
+    assert {"sac-Humanoid-v5/cbd", "sac-Humanoid-v5/off", "ppo-Breakout/off"} <= chosen
+    # Anchors that only inform (SB3, CleanRL's SAC) and the one-thread variant are left out.
+    assert not {"dqn-cleanrl/sb3", "sac-Humanoid-v5/cleanrl", "dqn-defaults-1-thread/cbd"} & chosen
+
+
+def test_paired_ratio_ci_and_status() -> None:
+    """Rounds pair up by repeat; the CI is that of the ratio of medians, rounds resampled in
+    pairs, and decides the status only from 5 rounds on."""
+    sps = {0: (90.0, 100.0), 1: (45.0, 50.0), 2: (99.0, 110.0), 3: (72.0, 80.0), 4: (81.0, 90.0)}
+    runs = [Measurement("a/cbd", r, True, 1.0, num) for r, (num, _) in sps.items()]
+    runs += [Measurement("a/off", r, True, 1.0, den) for r, (_, den) in sps.items()]
+    runs.append(Measurement("a/cbd", 5, True, 1.0, 10.0))  # its partner is missing: unpaired
+    runs.append(Measurement("a/off", 6, False, 1.0, None, error="exit 1"))
+    num, den = speed.paired_sps(runs, "a/cbd", "a/off")
+    assert num == [90.0, 45.0, 99.0, 72.0, 81.0] and den == [100.0, 50.0, 110.0, 80.0, 90.0]
+    # Every round's ratio is 0.9, but the medians move together: a resample of rounds that
+    # repeats one round keeps medians of paired values, so the ratio of medians stays 0.9.
+    low, high = speed.ratio_ci(num, den)
+    assert low == pytest.approx(0.9) and high == pytest.approx(0.9)
+    assert speed.ratio_ci(num[:4], den[:4]) is None  # below 5 rounds: no CI
+    assert speed.status(0.9, 0.95, ci=(0.85, 0.94)) == "missed"
+    assert speed.status(0.96, 0.95, ci=(0.93, 0.99)) == "not shown"
+    assert speed.status(0.97, 0.95, ci=(0.95, 0.99)) == "met"
+
+
+def test_ratios_carry_their_ci_into_the_report(tmp_path) -> None:
+    configs = [
+        Config("dqn-defaults", "dqn", "cbd", ("s",), 1000),
+        Config("dqn-defaults", "dqn", "off", ("s", "--no-cbd"), 1000),
+    ]
+    off = [100.0, 120.0, 90.0, 110.0, 105.0, 95.0]
+    cbd = [x * f for x, f in zip(off, [0.97, 0.99, 0.96, 0.98, 0.97, 0.99], strict=True)]
+    runs = [Measurement("dqn-defaults/cbd", r, True, 60.0 + r, v, 500.0) for r, v in enumerate(cbd)]
+    runs += [Measurement("dqn-defaults/off", r, True, 50.0, v) for r, v in enumerate(off)]
+    summary = speed.summarize(configs, runs)
+    (row,) = speed.compute_ratios(summary, runs)
+    low, high = row["ci"]
+    assert row["n_rounds"] == 6 and 0.95 <= low <= row["ratio"] <= high <= 1.0
+    assert row["status"] == "met"
+    assert speed.compute_ratios(summary)[0]["ci"] is None  # no runs given: medians only
+    main = speed.main_job_goal(summary)
+    assert main is not None and main["n_rounds"] == 6
+    assert 60.0 <= main["ci"][0] <= main["median_wall_s"] == 62.5 <= main["ci"][1] <= 65.0
+    assert main["status"] == "met"  # the whole CI is below 75 s
+    data = {
+        "date": "today",
+        "command": "python -m benchmarks.speed",
+        "machine": speed.machine_info(),
+        "quick": False,
+        "repeats": 6,
+        "notes": [],
+        "configs": [
+            {"name": c.name, "impl": c.impl, "kind": c.kind, "steps": c.steps, "display": "x"}
+            for c in configs
+        ],
+        "runs": [],
+        "summary": summary,
+        "ratios": [row],
+        "main_job": main,
+    }
+    out = tmp_path / "speed.md"
+    speed.write_outputs(data, str(out))
+    text = out.read_text()
+    assert f"| [{low:.3f}, {high:.3f}] (6) |" in text
+    assert "| >= 0.95 | met |" in text and "<= 75 s | met |" in text
