@@ -45,6 +45,8 @@ from typing import Any, Literal
 
 import numpy as np
 
+from benchmarks.stats import MIN_RUNS_FOR_CI, bootstrap_ci
+
 # As in benchmarks/run.py; importing that module loads cbd_wrappers, which would add to the wall
 # clock of the SB3 children (they run this module).
 REPO_ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -603,18 +605,19 @@ def _ratio_of_medians(a: Any, b: Any, axis: int = -1) -> Any:
     return np.median(a, axis=axis) / np.median(b, axis=axis)
 
 
-def _median_of(a: Any, axis: int = -1) -> Any:
-    return np.median(a, axis=axis)
+def rounds_ci(
+    statistic: Any, *samples: Sequence[float], paired: bool = False
+) -> tuple[float, float] | None:
+    """The 95% CI of ``statistic`` over the rounds (:func:`benchmarks.stats.bootstrap_ci`);
+    None below ``MIN_RUNS_FOR_CI`` rounds (no interval is printed as if it meant 95%)."""
+    if len(samples[0]) < MIN_RUNS_FOR_CI:
+        return None
+    return bootstrap_ci(statistic, *samples, paired=paired)
 
 
 def ratio_ci(num_sps: Sequence[float], den_sps: Sequence[float]) -> tuple[float, float] | None:
-    """The 95% CI of the ratio of median SPS, rounds resampled in pairs; None below
-    ``MIN_RUNS_FOR_CI`` rounds (no interval is printed as if it meant 95%)."""
-    from benchmarks.stats import MIN_RUNS_FOR_CI, bootstrap_ci
-
-    if len(num_sps) < MIN_RUNS_FOR_CI:
-        return None
-    return bootstrap_ci(_ratio_of_medians, num_sps, den_sps, paired=True)
+    """The CI of the ratio of median SPS, the rounds resampled in pairs (see :func:`rounds_ci`)."""
+    return rounds_ci(_ratio_of_medians, num_sps, den_sps, paired=True)
 
 
 def compute_ratios(
@@ -647,11 +650,9 @@ def main_job_goal(summary: dict[str, dict[str, Any]]) -> dict[str, Any] | None:
     """The main job's goal: median wall time <= 75 s; its final eval return beside it."""
     if MAIN_JOB not in summary:
         return None
-    from benchmarks.stats import MIN_RUNS_FOR_CI, bootstrap_ci
-
     walls = summary[MAIN_JOB]["wall_s"]
     wall = summary[MAIN_JOB]["median_wall_s"]
-    ci = bootstrap_ci(_median_of, walls) if len(walls) >= MIN_RUNS_FOR_CI else None
+    ci = rounds_ci(np.median, walls)
     return {
         "config": MAIN_JOB,
         "median_wall_s": wall,

@@ -187,8 +187,7 @@ def test_paired_ratio_ci_and_status() -> None:
     runs.append(Measurement("a/off", 6, False, 1.0, None, error="exit 1"))
     num, den = speed.paired_sps(runs, "a/cbd", "a/off")
     assert num == [90.0, 45.0, 99.0, 72.0, 81.0] and den == [100.0, 50.0, 110.0, 80.0, 90.0]
-    # Every round's ratio is 0.9, but the medians move together: a resample of rounds that
-    # repeats one round keeps medians of paired values, so the ratio of medians stays 0.9.
+    # num is 0.9 × den round by round, so the ratio of medians of every paired resample is 0.9.
     low, high = speed.ratio_ci(num, den)
     assert low == pytest.approx(0.9) and high == pytest.approx(0.9)
     assert speed.ratio_ci(num[:4], den[:4]) is None  # below 5 rounds: no CI
