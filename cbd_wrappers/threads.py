@@ -7,10 +7,10 @@ own heavy numpy calls under a thread limit (one thread by default), scoped to th
 leaves the process-wide settings, and the user's own numpy code, alone.
 
 ``threadpoolctl.threadpool_limits`` as a context manager rescans the loaded libraries on every
-call (about a millisecond). :class:`ThreadLimit` instead finds the libraries once per process and
-then only reads and sets their thread counts, a few microseconds, and only for calls big enough
-for BLAS to thread at all (``min_work`` multiply-adds); a per-step call on one observation pays
-nothing.
+call (about a millisecond). :class:`ThreadLimit` searches again only after an import (which may
+load a library) and otherwise only reads and sets their thread counts, a few microseconds, and
+only for calls big enough for BLAS to thread at all (``min_work`` multiply-adds); a per-step
+call on one observation pays nothing.
 
 Example:
     >>> import numpy as np
@@ -24,6 +24,7 @@ Example:
 
 from __future__ import annotations
 
+import sys
 import threading
 from typing import Any
 
@@ -36,18 +37,23 @@ MIN_WORK_ONE_ROW = 9_216
 DEFAULT_THREADS = 1
 
 _lock = threading.Lock()
-_controllers: dict[str, list[Any]] = {}
+_controllers: dict[str, tuple[int, list[Any]]] = {}  # api -> (modules at search, libraries)
 
 
 def _libraries(user_api: str) -> list[Any]:
-    """The loaded libraries of ``user_api`` ("blas" or "openmp"), found once per process."""
-    libs = _controllers.get(user_api)
-    if libs is None:
+    """The loaded libraries of ``user_api`` ("blas" or "openmp").
+
+    Found again whenever a module was imported since the last search: scikit-learn and scipy
+    bring a BLAS and an OpenMP runtime of their own, and one loaded after the first search would
+    otherwise run unlimited for the rest of the process. Counting modules costs nothing.
+    """
+    cached = _controllers.get(user_api)
+    if cached is None or cached[0] != len(sys.modules):
         from threadpoolctl import ThreadpoolController
 
         libs = list(ThreadpoolController().select(user_api=user_api).lib_controllers)
-        _controllers[user_api] = libs
-    return libs
+        cached = _controllers[user_api] = (len(sys.modules), libs)
+    return cached[1]
 
 
 class _Scope:

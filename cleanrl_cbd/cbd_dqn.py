@@ -285,6 +285,7 @@ def default_run_name(args: Args) -> str:
     return f"{env}__{args.exp_name}__{variant}__{args.seed}__{int(time.time())}"
 
 
+@torch.no_grad()  # autograd is on only where a loss is built, in the training phase
 def main(args: Args) -> dict[str, Any]:
     """Train (or, with ``eval_only``, evaluate) and return a summary of the run."""
     check_args(args)
@@ -377,16 +378,17 @@ def main(args: Args) -> dict[str, Any]:
         beta, temp = beta_schedule(global_step), temperature(global_step)
         draws = rng.random(2 * args.num_envs)  # the same stream as two calls, in one
         explore_mask, uniforms = draws[: args.num_envs] < epsilon, draws[args.num_envs :]
-        if args.explore == "belief" and store is not None and beta > 0 and explore_mask.any():
+        n_explore = np.count_nonzero(explore_mask)  # each kind of action is made only if used
+        if n_explore and args.explore == "belief" and store is not None and beta > 0:
             prior_now = torch.as_tensor(info["cbd"]["prior"])  # eq. 7 with π = Uniform
             explore_probs = mixture_probs(uniform_policy, prior_now, beta)
             actions = sample_categorical(explore_probs, torch.from_numpy(uniforms)).numpy()
-        else:  # the uniform draw itself (what eq. 7 gives at β = 0), without torch's overhead
+        elif n_explore:  # the uniform draw itself (eq. 7 at β = 0), without torch's overhead
             actions = np.minimum((uniforms * n_actions).astype(np.int64), n_actions - 1)
-        if not explore_mask.all():  # no Q-network forward when every env explores
-            with torch.no_grad(), one_thread:
+        if n_explore < args.num_envs:  # no Q-network forward when every env explores
+            with one_thread:
                 greedy = q_network(torch.as_tensor(obs, device=device)).argmax(dim=1).cpu().numpy()
-            actions = np.where(explore_mask, actions, greedy)
+            actions = np.where(explore_mask, actions, greedy) if n_explore else greedy
         actions = actions + action_start
 
         # TRY NOT TO MODIFY: execute the game and log data.
@@ -409,9 +411,8 @@ def main(args: Args) -> dict[str, Any]:
             # categorised at once: the same as a lookup per batch, in one vectorised call.
             n_batch, gamma, top_k = args.batch_size, args.gamma, args.top_k
             idx = rb.sample_idx(args.gradient_steps * n_batch, rng)
-            phase_obs, phase_next = (
-                torch.as_tensor(a[idx], device=device) for a in (rb.obs, rb.next_obs)
-            )
+            phase_obs = torch.as_tensor(rb.obs[idx], device=device)
+            phase_next = torch.as_tensor(rb.next_obs[idx], device=device)
             phase_actions = torch.as_tensor(rb.actions[idx], device=device)[:, None]
             phase_rewards = torch.as_tensor(rb.rewards[idx], device=device)
             phase_not_done = 1.0 - torch.as_tensor(rb.terminated[idx], device=device)
@@ -426,18 +427,17 @@ def main(args: Args) -> dict[str, Any]:
                     chunk_start = g
                     chunk_end = g + (1 if args.double else tnf - n_gradient_steps % tnf)
                     rows = slice(g * n_batch, min(chunk_end, args.gradient_steps) * n_batch)
-                    with torch.no_grad():
-                        target_q = target_network(phase_next[rows])
-                        select_q = q_network(phase_next[rows]) if args.double else target_q
-                        prior = None if phase_prior is None else phase_prior[rows]
-                        b = discrete_preference(select_q, prior, beta, args.smoothing, temp, top_k)
-                        next_value = expected_value(target_q, b)  # Σ_a b(a|s') Q⁻(s', a)
-                        td_targets = phase_rewards[rows] + gamma * phase_not_done[rows] * next_value
+                    target_q = target_network(phase_next[rows])
+                    select_q = q_network(phase_next[rows]) if args.double else target_q
+                    prior = None if phase_prior is None else phase_prior[rows]
+                    b = discrete_preference(select_q, prior, beta, args.smoothing, temp, top_k)
+                    next_value = expected_value(target_q, b)  # Σ_a b(a|s') Q⁻(s', a)
+                    td_targets = phase_rewards[rows] + gamma * phase_not_done[rows] * next_value
                 batch = slice(g * n_batch, (g + 1) * n_batch)
                 td_target = td_targets[batch.start - chunk_start * n_batch :][:n_batch]
-                old_val = q_network(phase_obs[batch]).gather(1, phase_actions[batch]).squeeze(1)
-                loss = F.smooth_l1_loss(old_val, td_target)
-
+                with torch.enable_grad():
+                    old_val = q_network(phase_obs[batch]).gather(1, phase_actions[batch])[:, 0]
+                    loss = F.smooth_l1_loss(old_val, td_target)
                 online_flat.zero_grad()
                 loss.backward()
                 online_flat.clip_grad_norm_(args.max_grad_norm)

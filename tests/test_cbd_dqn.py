@@ -74,6 +74,7 @@ MODES: list[dict[str, Any]] = [
 @pytest.mark.parametrize("mode", MODES, ids=lambda m: ",".join(f"{k}={v}" for k, v in m.items()))
 def test_tiny_run_every_mode(tmp_path: Path, mode: dict[str, Any]) -> None:
     out = cbd_dqn.main(tiny_args(tmp_path, **mode))
+    assert torch.is_grad_enabled()  # main() runs under no_grad and gives autograd back
     losses = values(out["run_dir"], "losses/td_loss")
     assert out["gradient_steps"] >= 80 and len(losses) >= 8
     assert all(np.isfinite(losses))

@@ -107,3 +107,21 @@ def test_a_one_row_forward_gives_the_same_numbers_on_one_thread_as_on_two() -> N
     finally:
         torch.set_num_threads(saved)
     assert torch.equal(one, two)
+
+
+def test_a_library_loaded_after_the_first_search_is_found(monkeypatch):
+    import sys
+    import types
+
+    import cbd_wrappers.threads as threads
+
+    if not blas_threads():
+        pytest.skip("no BLAS library visible to threadpoolctl")
+    # A search made before the BLAS was loaded (here: one that found nothing), then an import.
+    monkeypatch.setattr(threads, "_controllers", {"blas": (len(sys.modules), [])})
+    assert threads._libraries("blas") == []  # no import since: the search is not repeated
+    monkeypatch.setitem(sys.modules, "cbd_test_new_module", types.ModuleType("cbd_test_new"))
+    found = threads._libraries("blas")
+    assert found, "the search was not repeated after the import"
+    with threadpool_limits(limits=2, user_api="blas"), ThreadLimit(1).limit():
+        assert max(blas_threads()) == 1
