@@ -52,6 +52,7 @@ def _libraries(user_api: str) -> list[Any]:
         from threadpoolctl import ThreadpoolController
 
         libs = list(ThreadpoolController().select(user_api=user_api).lib_controllers)
+        # Counted after the search: threadpoolctl's own first import adds modules.
         cached = _controllers[user_api] = (len(sys.modules), libs)
     return cached[1]
 

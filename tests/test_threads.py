@@ -2,11 +2,15 @@
 
 from __future__ import annotations
 
+import sys
+import types
+
 import numpy as np
 import pytest
 from gymnasium import spaces
 from threadpoolctl import threadpool_info, threadpool_limits
 
+import cbd_wrappers.threads as threads
 from cbd_wrappers import BeliefStore
 from cbd_wrappers.threads import ThreadLimit
 
@@ -110,11 +114,6 @@ def test_a_one_row_forward_gives_the_same_numbers_on_one_thread_as_on_two() -> N
 
 
 def test_a_library_loaded_after_the_first_search_is_found(monkeypatch):
-    import sys
-    import types
-
-    import cbd_wrappers.threads as threads
-
     if not blas_threads():
         pytest.skip("no BLAS library visible to threadpoolctl")
     # A search made before the BLAS was loaded (here: one that found nothing), then an import.
