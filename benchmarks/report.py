@@ -823,7 +823,9 @@ def _verdict(suite: Suite, envs: list[str], table, poi) -> list[str]:
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--suite", required=True)
-    parser.add_argument("--runs-dir", default="benchmarks/runs")
+    parser.add_argument(
+        "--runs-dir", default=None, help="root of the run dirs (default: the suite's runs_dir)"
+    )
     parser.add_argument("--out", default=None, help="output dir (default: the suite's)")
     parser.add_argument(
         "--reps", type=int, default=DEFAULT_REPS, help="bootstrap resamples (>= 10,000 to report)"
@@ -837,12 +839,13 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--notes", default="", help="a markdown file appended to the report")
     args = parser.parse_args(argv)
     suite = get_suite(args.suite)
+    runs_dir = args.runs_dir or suite.runs_dir
     out = args.out or suite.results_dir or os.path.join("benchmarks/results", suite.name)
     notes = ""
     if args.notes:
         with open(args.notes, encoding="utf-8") as fh:
             notes = fh.read()
-    summary = build_report(suite, args.runs_dir, out, args.reps, tuple(args.command), notes)
+    summary = build_report(suite, runs_dir, out, args.reps, tuple(args.command), notes)
     print(f"{summary['n_runs']} runs -> {os.path.join(out, 'REPORT.md')}")
     return 0
 

@@ -134,7 +134,9 @@ def run_ray(jobs: list[Job], runs_dir: str, options: Any) -> list[dict[str, Any]
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--suite", required=True, choices=sorted(SUITES))
-    parser.add_argument("--runs-dir", default="benchmarks/runs", help="root of the run dirs")
+    parser.add_argument(
+        "--runs-dir", default=None, help="root of the run dirs (default: the suite's runs_dir)"
+    )
     parser.add_argument("--jobs", type=int, default=2, help="parallel runs (local backend)")
     parser.add_argument("--backend", choices=("local", "ray"), default="local")
     parser.add_argument("--env", action="append", default=[], help="only this env id")
@@ -162,6 +164,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if args.jobs < 1:
         parser.error("--jobs must be >= 1")
+    args.runs_dir = args.runs_dir or SUITES[args.suite].runs_dir
 
     try:
         jobs = plan(

@@ -37,6 +37,7 @@ SB3_SCRIPT = "benchmarks/sb3_train.py"
 SAC_SCRIPT = "cleanrl_cbd/cbd_sac_continuous.py"
 SB3_SAC_SCRIPT = "benchmarks/sb3_sac_reference.py"
 PPO_SCRIPT = "cleanrl_cbd/cbd_ppo_atari.py"
+RUNS_DIR = "benchmarks/runs"  # ignored by git: a suite's runs are its machine's
 
 
 @dataclass(frozen=True)
@@ -118,6 +119,8 @@ class Suite:
     ``stability_stats`` adds the report's early and late-stage statistics of the training
     episodes (early returns, late spread), for suites whose claim is about those;
     ``stability_claim`` says, in a sentence, what the paper claims there and what that predicts.
+    ``runs_dir`` is where ``benchmarks.run`` writes the suite's runs and ``benchmarks.report``
+    reads them unless ``--runs-dir`` says otherwise.
     """
 
     name: str
@@ -131,6 +134,7 @@ class Suite:
     stability_stats: bool = False
     stability_claim: str = ""
     tuned: bool = False
+    runs_dir: str = RUNS_DIR
 
     def __post_init__(self) -> None:
         names = [v.name for v in self.variants]
@@ -427,6 +431,9 @@ SUITES["fair-mujoco"] = Suite(
     "CBDSAC with one category on CBDSAC's tuned configuration; report seeds 1000-1004.",
     results_dir="benchmarks/results/fair-mujoco",
     tuned=True,
+    # Its 60 runs take several sessions, possibly on several machines, so the finished ones are
+    # kept in git (benchmarks/results/fair-mujoco/.gitignore leaves out the weights).
+    runs_dir="benchmarks/results",
 )
 
 

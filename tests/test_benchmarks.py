@@ -128,6 +128,43 @@ def test_runner_filters_dry_run_and_failures(
     assert "beta-final" in (tmp_path / "tiny/CartPole-v1/cbdq/seed0/stdout.log").read_text()
 
 
+def test_a_suites_runs_dir_is_where_run_writes_and_report_reads(
+    tmp_path: Path,
+    tiny_suite: Suite,
+    monkeypatch: pytest.MonkeyPatch,
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    assert suites.SUITES["fair-mujoco"].runs_dir == "benchmarks/results"  # kept in git
+    assert suites.SUITES["fair-classic"].runs_dir == "benchmarks/runs"
+    kept = tmp_path / "kept"
+    monkeypatch.setitem(suites.SUITES, "tiny", dataclasses.replace(tiny_suite, runs_dir=str(kept)))
+    assert run.main(["--suite", "tiny", "--dry-run"]) == 0
+    assert capsys.readouterr().out.count(f"--output-dir {kept}/tiny/CartPole-v1/") == 4
+    for r in tiny_suite.runs():
+        write_fake_run(kept / r.rel_dir, [1.0, 2.0, 3.0, 4.0, 5.0], 100.0)
+    assert run.main(["--suite", "tiny"]) == 0  # every run is done: nothing runs
+    assert "4 runs, 4 already done" in capsys.readouterr().out
+    assert report.main(["--suite", "tiny", "--out", str(tmp_path / "out"), "--reps", "50"]) == 0
+    assert capsys.readouterr().out.startswith("4 runs")
+    # --runs-dir still wins over the suite's.
+    assert (
+        report.main(
+            [
+                "--suite",
+                "tiny",
+                "--runs-dir",
+                str(tmp_path / "none"),
+                "--reps",
+                "50",
+                "--out",
+                str(tmp_path / "out2"),
+            ]
+        )
+        == 0
+    )
+    assert capsys.readouterr().out.startswith("0 runs")
+
+
 @pytest.mark.skipif(importlib.util.find_spec("ray") is not None, reason="ray is installed")
 def test_ray_backend_missing_is_a_clear_error(tmp_path: Path, tiny_suite: Suite) -> None:
     with pytest.raises(SystemExit, match="pip install"):
