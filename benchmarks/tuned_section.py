@@ -12,6 +12,7 @@ Example:
 
 from __future__ import annotations
 
+import os
 import shlex
 from typing import Any
 
@@ -122,7 +123,8 @@ def tuned_section(suite: Suite, envs: list[str], root: str = TUNED_DIR) -> list[
                     f"| {variant.name} | {variant.tuned_from}'s configuration | – | – | – | – | "
                     f"{change} |"
                 )
-            out = f"benchmarks/runs/{suite.name}/{run.env.slug}/{variant.slug}"
+            # The runner's own layout, so a suite with its own runs_dir shows where it ran.
+            out = os.path.dirname(os.path.join(suite.runs_dir, run.rel_dir))
             command = run.command("python", out)
             command[command.index("--seed") + 1] = "SEED"
             command[command.index("--run-name") + 1] = "seedSEED"

@@ -61,6 +61,19 @@ def test_section_lists_each_configuration_and_its_command(tmp_path: Path) -> Non
     assert "--learning-rate 0.0005 --hidden-sizes 64 64" in one_category
 
 
+def test_commands_write_where_the_suite_keeps_its_runs(tmp_path: Path) -> None:
+    # fair-mujoco keeps its runs in benchmarks/results, not the default benchmarks/runs.
+    suite = replace(suites.SUITES["fair-classic"], runs_dir="benchmarks/results")
+    for i, variant in enumerate(FLAGS):
+        export(tmp_path, "CartPole-v1", variant, 100.0 + i)
+    text = "\n".join(tuned_section(suite, ["CartPole-v1"], str(tmp_path)))
+    commands = [line for line in text.splitlines() if line.startswith("python ")]
+    assert len(commands) == len(suite.variants)
+    for command in commands:
+        assert "--output-dir benchmarks/results/fair-classic/CartPole-v1/" in command
+        assert "benchmarks/runs" not in command
+
+
 def test_a_missing_configuration_is_named(tmp_path: Path) -> None:
     export(tmp_path, "CartPole-v1", "CBDQ", 1.0)
     text = "\n".join(tuned_section(suites.SUITES["fair-classic"], ["CartPole-v1"], str(tmp_path)))
