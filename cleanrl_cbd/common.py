@@ -40,8 +40,9 @@ class RunArgs:
     """if toggled, `torch.backends.cudnn.deterministic=True`"""
     cuda: bool = True
     """if toggled, cuda will be used when available"""
-    threads: int = 0
-    """torch intra-op threads (0 keeps torch's default); 1 suits several runs in parallel"""
+    threads: int = 1
+    """torch intra-op threads (0: torch's default, one per core); one keeps a run at speed when
+    another process shares the cores (docs/speed.md)"""
     track: bool = False
     """if toggled, this experiment will be tracked with Weights and Biases (optional import)"""
     wandb_project_name: str = "cbd-rl"
@@ -128,7 +129,7 @@ def parse_env_kwargs(text: str) -> dict[str, Any]:
 # ---------------------------------------------------------------- seeding and device
 
 
-def seed_everything(seed: int, torch_deterministic: bool = True, threads: int = 0) -> None:
+def seed_everything(seed: int, torch_deterministic: bool = True, threads: int = 1) -> None:
     """Python's, numpy's global and torch's RNGs; cuDNN determinism; torch threads (0: keep).
 
     It also flushes denormal floats to zero on the CPU: Adam's first moments of dead ReLU units
