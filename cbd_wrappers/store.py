@@ -8,9 +8,12 @@ and never uses pickle.
 from __future__ import annotations
 
 import json
+import math
+import numbers
 import os
 import weakref
 import zipfile
+from collections.abc import Mapping
 from typing import Any, BinaryIO
 
 import numpy as np
@@ -118,9 +121,19 @@ class BeliefStore:
         threads: int | None = DEFAULT_THREADS,
         ablation: str = "none",
     ) -> None:
+        self.check_settings(
+            n_categories=n_categories,
+            warmup=warmup,
+            refit_every=refit_every,
+            alpha0=alpha0,
+            decay=decay,
+            prior_var=prior_var,
+            var_floor=var_floor,
+            prior_count=prior_count,
+            threads=threads,
+            ablation=ablation,
+        )
         ablation = str(ablation).replace("-", "_")
-        if ablation not in ABLATIONS:
-            raise ValueError(f"ablation must be one of {ABLATIONS}, got {ablation!r}")
         self.ablation = ablation
         self._uniform = ablation == "uniform_prior"
         self._shuffled = ablation == "shuffled_categories"
@@ -189,6 +202,93 @@ class BeliefStore:
         self.frozen = False
         self._torch_cache: dict[str, Any] = {}
         self._feeders: weakref.WeakSet[Any] = weakref.WeakSet()
+
+    @staticmethod
+    def check_settings(
+        *,
+        n_categories: Any,
+        warmup: Any,
+        refit_every: Any,
+        alpha0: Any,
+        decay: Any,
+        prior_var: Any = 1.0,
+        var_floor: Any = 1e-2,
+        prior_count: Any = 1.0,
+        threads: Any = 1,
+        ablation: Any = "none",
+        names: Mapping[str, str] | None = None,
+    ) -> None:
+        """Raise ``ValueError`` unless every setting is one the store accepts; change nothing.
+
+        The one place the store's rules live: :meth:`__init__` calls it before it builds any
+        state, and a command line calls it to check its flags before a run starts. Each message
+        names the setting, the rule and the value. ``names`` maps a setting to the name to print
+        instead (a command line's flag), e.g. ``{"warmup": "--cbd-warmup"}``.
+
+        The rules: ``n_categories``, ``warmup`` and ``refit_every`` are integers with
+        ``n_categories >= 1``, ``warmup >= n_categories`` (k-means needs one warm-up
+        observation per category for its first fit) and ``refit_every >= 1``; ``alpha0``,
+        ``prior_var``, ``var_floor`` and ``prior_count`` are finite and > 0; ``decay`` is in
+        (0, 1]; ``threads`` is ``None`` or an integer >= 1; ``ablation`` is one of
+        :data:`ABLATIONS` (hyphens may replace the underscores).
+
+        Example:
+            >>> BeliefStore.check_settings(n_categories=16, warmup=1_000, refit_every=10_000,
+            ...                            alpha0=1.0, decay=1.0)
+            >>> BeliefStore.check_settings(n_categories=16, warmup=10, refit_every=10_000,
+            ...                            alpha0=1.0, decay=1.0,
+            ...                            names={"warmup": "--cbd-warmup",
+            ...                                   "n_categories": "--n-categories"})
+            Traceback (most recent call last):
+            ...
+            ValueError: --cbd-warmup must be >= --n-categories (16) so k-means can fit, got 10
+        """
+        shown = dict(names or {})
+
+        def name(key: str) -> str:
+            return shown.get(key, key)
+
+        def integer(key: str, value: Any) -> int:
+            if isinstance(value, bool) or not isinstance(value, numbers.Integral):
+                raise ValueError(f"{name(key)} must be an integer, got {value!r}")
+            return int(value)
+
+        def real(key: str, value: Any) -> float:
+            if isinstance(value, bool) or not isinstance(value, numbers.Real):
+                raise ValueError(f"{name(key)} must be a number, got {value!r}")
+            return float(value)
+
+        k = integer("n_categories", n_categories)
+        if k < 1:
+            raise ValueError(f"{name('n_categories')} must be >= 1, got {k}")
+        w = integer("warmup", warmup)
+        if w < k:
+            raise ValueError(
+                f"{name('warmup')} must be >= {name('n_categories')} ({k}) so k-means can fit, "
+                f"got {w}"
+            )
+        r = integer("refit_every", refit_every)
+        if r < 1:
+            raise ValueError(f"{name('refit_every')} must be >= 1, got {r}")
+        for key, value, why in (
+            ("alpha0", alpha0, " (Dirichlet smoothing)"),
+            ("prior_var", prior_var, ""),
+            ("var_floor", var_floor, ""),
+            ("prior_count", prior_count, ""),
+        ):
+            x = real(key, value)
+            if not (math.isfinite(x) and x > 0.0):
+                raise ValueError(f"{name(key)} must be finite and > 0{why}, got {value!r}")
+        d = real("decay", decay)
+        if not 0.0 < d <= 1.0:  # NaN fails too
+            raise ValueError(f"{name('decay')} must be in (0, 1], got {decay!r}")
+        if threads is not None and integer("threads", threads) < 1:
+            raise ValueError(f"{name('threads')} must be >= 1 or None (no limit), got {threads}")
+        if not isinstance(ablation, str) or ablation.replace("-", "_") not in ABLATIONS:
+            choices = ", ".join(ABLATIONS)
+            raise ValueError(
+                f"{name('ablation')} must be one of {choices} (hyphens allowed), got {ablation!r}"
+            )
 
     # ------------------------------------------------------------------ properties
     @property
