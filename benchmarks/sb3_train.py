@@ -49,6 +49,8 @@ class Args:
     """if toggled, `torch.backends.cudnn.deterministic=True`"""
     cuda: bool = False
     """if toggled, train on the GPU when one is available"""
+    threads: int = 1
+    """torch intra-op threads (0: torch's default, one per core), as the scripts' `--threads`"""
     track: bool = False
     """if toggled, track the run with Weights and Biases (needs `wandb`)"""
     wandb_project_name: str = "cbd-rl"
@@ -239,6 +241,8 @@ def save_model_files(model: BaseAlgorithm, run_dir: str) -> None:
 
 
 def main(args: Args) -> dict[str, Any]:
+    if args.threads < 0:
+        raise ValueError(f"--threads must be >= 0, got {args.threads}")
     variant = "cbddqn" if args.cbd else "dqn"
     run_name = args.run_name or (
         f"{args.env_id}__{args.exp_name}__{variant}__{args.seed}__{int(time.time())}"
@@ -259,6 +263,10 @@ def main(args: Args) -> dict[str, Any]:
         )
 
     torch.backends.cudnn.deterministic = args.torch_deterministic
+    if args.threads > 0:
+        # torch's OpenMP workers spin while they wait: two runs of two threads on two cores
+        # slow each other many times over, one thread each does not (docs/speed.md).
+        torch.set_num_threads(args.threads)
     device = "cuda" if args.cuda and torch.cuda.is_available() else "cpu"
     env = make_env(args.env_id, args.seed, args.num_envs)
     # Evaluation gets its own seeds, so it never shares episodes with training.

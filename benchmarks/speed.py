@@ -57,6 +57,8 @@ CLEANRL_RUN = os.path.normpath(
 CLEANRL_VENV = os.path.join(
     os.environ.get("XDG_CACHE_HOME") or os.path.expanduser("~/.cache"), "cbd-anchors", "cleanrl"
 )
+DEFAULT_OUT = "benchmarks/results/speed.md"
+CONTENTION_OUT = "benchmarks/results/speed-contention.md"
 RESULT_PREFIX = "SPEED_RESULT "  # the line an SB3 child prints its numbers on
 MAIN_JOB = "dqn-defaults/cbd"  # `python cleanrl_cbd/cbd_dqn.py` with nothing changed
 MAIN_WALL_GOAL_S = 75.0
@@ -206,8 +208,10 @@ def dqn_configs(b: Budgets) -> list[Config]:
         Config("dqn-defaults", "dqn", "off", (script, *budget, "--no-cbd"), steps),
         Config("dqn-defaults", "dqn", "sb3", steps=steps, sb3=sb3),
         Config("dqn-defaults", "dqn", "cleanrl", clean, steps),
-        # The same with one torch thread (the advice for busy machines): whether two help.
-        Config("dqn-defaults-1-thread", "dqn", "cbd", (script, *budget, "--threads", "1"), steps),
+        # The same on torch's default threads (one per core): whether more than one helps.
+        Config(
+            "dqn-defaults-torch-threads", "dqn", "cbd", (script, *budget, "--threads", "0"), steps
+        ),
     ]
 
 
@@ -400,6 +404,16 @@ def sb3_model(spec: dict[str, Any]) -> Any:
         env = make_vec_env(env_id, n_envs=1, seed=seed)
         policy_kwargs = {"net_arch": [256, 256]}
         return SAC("MlpPolicy", env, policy_kwargs=policy_kwargs, seed=seed, device="cpu", **sac)
+    if algo == "cbd-dqn":
+        from stable_baselines3.common.env_util import make_vec_env
+
+        from cbd_wrappers.sb3 import CBDDQN
+
+        dqn = {**SB3_DQN_ZOO, **kwargs}
+        net_arch = list(dqn.pop("net_arch"))
+        env = make_vec_env(env_id, n_envs=1, seed=seed)
+        policy_kwargs = {"net_arch": net_arch}
+        return CBDDQN("MlpPolicy", env, policy_kwargs=policy_kwargs, seed=seed, device="cpu", **dqn)
     if algo == "ppo":
         import ale_py
         import gymnasium as gym
@@ -416,7 +430,7 @@ def sb3_model(spec: dict[str, Any]) -> Any:
         ppo = dict(n_steps=n_steps, batch_size=n_envs * n_steps // 4, n_epochs=4, learning_rate=lr)
         ppo |= dict(clip_range=0.1, ent_coef=0.01, vf_coef=0.5, max_grad_norm=0.5, gae_lambda=0.95)
         return PPO("CnnPolicy", env, seed=seed, device="cpu", verbose=0, **ppo, **kwargs)
-    raise ValueError(f"unknown SB3 algorithm {algo!r} (dqn, sac or ppo)")
+    raise ValueError(f"unknown SB3 algorithm {algo!r} (dqn, cbd-dqn, sac or ppo)")
 
 
 def sb3_child(spec: dict[str, Any]) -> dict[str, float]:
@@ -542,10 +556,10 @@ def ratio_specs() -> list[RatioSpec]:
         ]
     specs.append(
         RatioSpec(
-            "dqn-defaults-1-thread/cbd",
+            "dqn-defaults-torch-threads/cbd",
             "dqn-defaults/cbd",
             None,
-            "cbd_dqn --threads 1 / torch's default threads, script defaults",
+            "cbd_dqn --threads 0 (torch's default) / --threads 1 (the default), script defaults",
         )
     )
     for env_id in SAC_ENVS:
@@ -730,8 +744,9 @@ SETTINGS_NOTES = [
     "life, FIRE on reset, 84×84, reward clipping; the game made with `frameskip=1`) and a "
     "4-frame stack; 4 epochs of 4 minibatches, lr 2.5e-4 annealed, clip 0.1. CleanRL's "
     "`ppo_atari.py` is not among the anchors.",
-    "- Every program uses torch's default threads: the scripts' `--threads` is not passed "
-    "(its default, 0, keeps torch's), and SB3 and CleanRL do not set them.",
+    "- The scripts run at their default of one torch intra-op thread (`--threads 1`; the "
+    "`torch-threads` row passes `--threads 0`, torch's default of one per core); SB3 and "
+    "CleanRL use torch's default threads, as they do for their users.",
 ]
 
 
@@ -851,6 +866,215 @@ def write_outputs(data: dict[str, Any], out: str) -> str:
     return json_path
 
 
+# ---------------------------------------------------------------------------- contention
+CONTENTION_GOAL = 0.65  # each program beside a copy of itself keeps at least this much speed
+
+
+def contention_configs(quick: bool = False) -> list[Config]:
+    """What ``--contention`` runs alone and beside a second copy of itself: each script at its
+    defaults (short budgets; evaluation off so that SPS is the training loop's), the SB3 CBDQN
+    class, and plain SB3's DQN as the anchor that sets no threads."""
+    dqn_steps = 2_000 if quick else 20_000
+    sac_steps, sac_starts = (300, 150) if quick else (3_000, 1_000)
+    ppo_steps = 256 if quick else 8_192
+    sb3_steps = 1_500 if quick else 6_000
+    dqn = ("cleanrl_cbd/cbd_dqn.py", "--total-timesteps", str(dqn_steps), "--eval-every", "0")
+    sac = ("cleanrl_cbd/cbd_sac_continuous.py", "--env-id", "Humanoid-v5")
+    sac += ("--total-timesteps", str(sac_steps), "--learning-starts", str(sac_starts))
+    ppo = ("cleanrl_cbd/cbd_ppo_atari.py", "--env-id", PPO_ENV)
+    ppo += ("--total-timesteps", str(ppo_steps), "--eval-episodes", "0")
+    if quick:
+        ppo += ("--num-envs", "2", "--num-steps", "64")
+    sb3_kwargs = {"learning_starts": 500 if quick else 1_000}
+    sb3 = {"algo": "dqn", "env_id": "CartPole-v1", "steps": sb3_steps, "kwargs": sb3_kwargs}
+    cbd_sb3 = {**sb3, "algo": "cbd-dqn"}
+    return [
+        Config("contention-dqn", "contention", "cbd", dqn, dqn_steps),
+        Config(
+            "contention-sac-Humanoid-v5",
+            "contention",
+            "cbd",
+            (*sac, "--eval-episodes", "0"),
+            sac_steps,
+        ),
+        Config("contention-ppo-Breakout", "contention", "cbd", ppo, ppo_steps),
+        Config(
+            "contention-ppo-Breakout-torch-threads",
+            "contention",
+            "cbd",
+            (*ppo, "--threads", "0"),
+            ppo_steps,
+        ),
+        Config("contention-sb3-cbddqn", "contention", "sb3", steps=sb3_steps, sb3=cbd_sb3),
+        Config("contention-sb3-dqn", "contention", "sb3", steps=sb3_steps, sb3=sb3),
+    ]
+
+
+def measure_beside_copy(
+    config: Config, repeat: int, timeout: float
+) -> list[tuple[Measurement, str]]:
+    """Two copies of ``config`` started together, each in its own temporary folder."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    with ThreadPoolExecutor(max_workers=2) as pool:
+        futures = [pool.submit(measure, config, repeat, timeout) for _ in range(2)]
+        return [f.result() for f in futures]
+
+
+def run_contention(
+    configs: Sequence[Config], repeats: int, timeout: float
+) -> tuple[list[Measurement], list[Measurement]]:
+    """Per round and configuration: one run alone, then two copies side by side. Returns (alone,
+    beside) measurements; each pair's two copies share their repeat number."""
+    alone: list[Measurement] = []
+    beside: list[Measurement] = []
+    for r in range(repeats):
+        for c in round_order(configs, r):
+            m, tail = measure(c, r, timeout)
+            alone.append(m)
+            print(f"[round {r}] {c.name} alone: {_num(m.sps)} SPS", flush=True)
+            if not m.ok:
+                print("  " + "\n  ".join(tail.strip().splitlines()[-8:]), flush=True)
+            pair = measure_beside_copy(c, r, timeout)
+            beside += [p for p, _ in pair]
+            speeds = ", ".join(_num(p.sps) if p.ok else f"FAILED ({p.error})" for p, _ in pair)
+            print(f"[round {r}] {c.name} beside a copy: {speeds} SPS", flush=True)
+    return alone, beside
+
+
+def contention_rows(
+    configs: Sequence[Config], alone: Sequence[Measurement], beside: Sequence[Measurement]
+) -> list[dict[str, Any]]:
+    """Per configuration: median SPS alone and beside a copy (both copies of every round),
+    their ratio, the slowest copy's ratio to its round's run alone, and the goal's status."""
+    rows = []
+    for c in configs:
+        mine_alone = [m for m in alone if m.config == c.name]
+        mine_beside = [m for m in beside if m.config == c.name]
+        alone_sps = median(m.sps for m in mine_alone if m.ok)
+        beside_sps = median(m.sps for m in mine_beside if m.ok)
+        worst = []
+        for m in mine_alone:
+            copies = [p.sps for p in mine_beside if p.repeat == m.repeat]
+            if m.ok and m.sps and copies and all(v is not None for v in copies):
+                worst.append(min(float(v) for v in copies) / m.sps)
+        # Plain SB3 and torch's default threads show what the defaults avoid; no goal.
+        informative = ""
+        if c.impl == "sb3" and "cbd" not in c.sb3["algo"]:
+            informative = "n/a (anchor)"
+        elif "--threads" in c.argv:
+            informative = "n/a (not the default)"
+        # Failed or timed-out copies count as a miss: they did not finish at any speed.
+        failures = [m.error for m in (*mine_alone, *mine_beside) if not m.ok]
+        value = ratio(beside_sps, alone_sps)
+        rows.append(
+            {
+                "config": c.name,
+                "display": c.display(),
+                "steps": c.steps,
+                "alone_sps": [m.sps for m in mine_alone],
+                "beside_sps": [m.sps for m in mine_beside],
+                "median_alone_sps": alone_sps,
+                "median_beside_sps": beside_sps,
+                "ratio": value,
+                "worst_copy_ratio": min(worst) if worst else math.nan,
+                "failures": failures,
+                "goal": None if informative else CONTENTION_GOAL,
+                "status": informative or ("missed" if failures else status(value, CONTENTION_GOAL)),
+            }
+        )
+    return rows
+
+
+def render_contention(data: dict[str, Any]) -> str:
+    """The contention report: machine, method, and one row per configuration."""
+    m = data["machine"]
+    lines = [
+        "# Speed beside a second copy: each program alone, then two copies at once",
+        "",
+        f"- Date: {data['date']} ({_num(data.get('elapsed_s'))} s in all)",
+        f"- Command: `{data['command']}`",
+        f"- Code: commit {m.get('code', 'unknown')}",
+        f"- Machine: {m['nproc']} usable cores ({m['cpu_count']} online), {m['cpu_model']}; "
+        f"Python {m['python']}, torch {m['torch']}, numpy {m['numpy']}, gymnasium "
+        f"{m['gymnasium']}, stable-baselines3 {m['stable-baselines3']}; load average before "
+        f"the runs {m['load_average']} (1, 5, 15 min)",
+        f"- Rounds: {data['repeats']}. In each, every configuration runs once alone, then twice "
+        "at the same time (two processes started together), with default environment variables "
+        "and the programs' default threads (nothing pinned).",
+        "- **SPS** is each program's own (the scripts' `charts/SPS`, SB3's steps over the "
+        "seconds of `learn()`). *Beside / alone* is the median SPS of every copy over the median "
+        "SPS alone; *slowest copy* is the lowest of one round's two copies over that round's run "
+        f"alone. The goal is beside / alone >= {CONTENTION_GOAL}. Fewer than 5 rounds: no CI, "
+        "and the status reads the median alone.",
+    ]
+    if data["quick"]:
+        lines.append("- **--quick**: tiny budgets for testing; these numbers mean nothing.")
+    lines += [
+        "",
+        "| program | steps | median SPS alone | median SPS beside a copy | beside / alone "
+        "| slowest copy | goal | status |",
+        "|---|---:|---:|---:|---:|---:|---:|---|",
+    ]
+    for r in data["rows"]:
+        goal = "" if r["goal"] is None else f">= {r['goal']:.2f}"
+        failures = f" ({'; '.join(r['failures'])})" if r["failures"] else ""
+        lines.append(
+            f"| {r['config']} | {r['steps']:,} | {_num(r['median_alone_sps'])} "
+            f"| {_num(r['median_beside_sps'])} | {_num(r['ratio'], 2)} "
+            f"| {_num(r['worst_copy_ratio'], 2)} | {goal} | {r['status']}{failures} |"
+        )
+    lines += ["", "## Every run", ""]
+    for r in data["rows"]:
+        lines.append(
+            f"- {r['config']}: alone {_all(r['alone_sps'])}; beside a copy "
+            f"{_all(r['beside_sps'])} SPS"
+        )
+    lines += ["", "## Commands", ""]
+    lines += [f"- {r['config']}: `{r['display']}`" for r in data["rows"]]
+    return "\n".join(lines) + "\n"
+
+
+def contention_main(args: argparse.Namespace, argv: list[str] | None) -> int:
+    """``--contention``: run :func:`contention_configs` and write the report to ``args.out``."""
+    only = [name.strip() for name in args.only.split(",") if name.strip()]
+    configs = contention_configs(args.quick)
+    if only:
+        configs = [c for c in configs if c.name in only or c.setting in only]
+    if args.no_anchors:
+        configs = [c for c in configs if c.impl != "sb3" or "cbd" in c.sb3["algo"]]
+    if args.dry_run:
+        for c in configs:
+            print(f"{c.name}: {c.display()}")
+        return 0
+    machine = machine_info()
+    started, start = datetime.datetime.now().astimezone(), time.perf_counter()
+    alone, beside = run_contention(configs, args.repeats, args.timeout)
+    data = {
+        "date": started.isoformat(timespec="seconds"),
+        "elapsed_s": round(time.perf_counter() - start, 1),
+        "command": shlex.join(
+            ["python", "-m", "benchmarks.speed", *(sys.argv[1:] if argv is None else argv)]
+        ),
+        "machine": machine,
+        "quick": args.quick,
+        "repeats": args.repeats,
+        "rows": contention_rows(configs, alone, beside),
+        "alone": [asdict(m) for m in alone],
+        "beside": [asdict(m) for m in beside],
+    }
+    out = args.out if args.out != DEFAULT_OUT else CONTENTION_OUT
+    os.makedirs(os.path.dirname(os.path.abspath(out)), exist_ok=True)
+    json_path = os.path.splitext(out)[0] + ".json"
+    with open(out, "w", encoding="utf-8") as fh:
+        fh.write(render_contention(data))
+    with open(json_path, "w", encoding="utf-8") as fh:
+        json.dump(finite_or_none(data), fh, indent=2)
+        fh.write("\n")
+    print(f"wrote {out} and {json_path}")
+    return 0
+
+
 # ---------------------------------------------------------------------------- main
 def round_order(configs: Sequence[Config], r: int) -> list[Config]:
     """Round ``r``'s order: as listed in even rounds, reversed in odd ones. A run's speed depends
@@ -893,7 +1117,12 @@ def main(argv: list[str] | None = None) -> int:
     )
     parser.add_argument("--repeats", type=int, default=3, help="rounds over all configurations")
     parser.add_argument("--quick", action="store_true", help="tiny budgets (for testing)")
-    parser.add_argument("--out", default="benchmarks/results/speed.md", help="markdown report")
+    parser.add_argument("--out", default=DEFAULT_OUT, help="markdown report")
+    parser.add_argument(
+        "--contention",
+        action="store_true",
+        help=f"each script alone and beside a second copy of itself (report: {CONTENTION_OUT})",
+    )
     parser.add_argument(
         "--no-anchors", action="store_true", help="only the scripts (no SB3/CleanRL)"
     )
@@ -907,6 +1136,8 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     if args.repeats < 1:
         parser.error("--repeats must be >= 1")
+    if args.contention:
+        return contention_main(args, argv)
     only = [name.strip() for name in args.only.split(",") if name.strip()]
     configs = select(all_configs(args.quick), only, anchors=not args.no_anchors)
     if not configs:

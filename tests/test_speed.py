@@ -20,8 +20,8 @@ def test_configs_cover_the_issue() -> None:
     # The main job is the script with nothing changed.
     assert by_name[speed.MAIN_JOB].argv == ("cleanrl_cbd/cbd_dqn.py",)
     assert by_name["dqn-defaults/off"].argv == ("cleanrl_cbd/cbd_dqn.py", "--no-cbd")
-    one_thread = ("cleanrl_cbd/cbd_dqn.py", "--threads", "1")
-    assert by_name["dqn-defaults-1-thread/cbd"].argv == one_thread
+    torch_threads = ("cleanrl_cbd/cbd_dqn.py", "--threads", "0")
+    assert by_name["dqn-defaults-torch-threads/cbd"].argv == torch_threads
     # CleanRL's DQN settings: 500 env steps between target copies = 50 gradient steps.
     argv = list(by_name["dqn-cleanrl/off"].argv)
     value = lambda flag: argv[argv.index(flag) + 1]
@@ -173,8 +173,9 @@ def test_goals_selects_what_the_goals_read() -> None:
     chosen = {c.name for c in speed.select(speed.all_configs(), ["goals"])}
     assert speed.MAIN_JOB in chosen and "dqn-cleanrl/cleanrl" in chosen
     assert {"sac-Humanoid-v5/cbd", "sac-Humanoid-v5/off", "ppo-Breakout/off"} <= chosen
-    # Anchors that only inform (SB3, CleanRL's SAC) and the one-thread variant are left out.
-    assert not {"dqn-cleanrl/sb3", "sac-Humanoid-v5/cleanrl", "dqn-defaults-1-thread/cbd"} & chosen
+    # Anchors that only inform (SB3, CleanRL's SAC) and the torch-threads variant are left out.
+    informative = {"dqn-cleanrl/sb3", "sac-Humanoid-v5/cleanrl", "dqn-defaults-torch-threads/cbd"}
+    assert not informative & chosen
 
 
 def test_paired_ratio_ci_and_status() -> None:
@@ -236,3 +237,56 @@ def test_ratios_carry_their_ci_into_the_report(tmp_path) -> None:
     text = out.read_text()
     assert f"| [{low:.3f}, {high:.3f}] (6) |" in text
     assert "| >= 0.95 | met |" in text and "<= 75 s | met |" in text
+
+
+def test_contention_runs_each_program_alone_then_beside_a_copy(monkeypatch) -> None:
+    """A round runs every configuration alone, then two copies at once; the rows compare the
+    copies' median SPS with the median alone, and only the defaults carry the goal."""
+    configs = speed.contention_configs(quick=True)
+    by_name = {c.name: c for c in configs}
+    assert {"contention-dqn/cbd", "contention-sac-Humanoid-v5/cbd"} <= set(by_name)
+    assert "--threads" not in by_name["contention-dqn/cbd"].argv  # the defaults, untouched
+    speeds = {"alone": 100.0, "beside": 70.0}
+    seen: list[tuple[str, str]] = []
+
+    def fake(config, repeat, timeout):
+        import threading
+
+        kind = "beside" if threading.current_thread() is not threading.main_thread() else "alone"
+        seen.append((config.name, kind))
+        sps = speeds[kind] * (0.5 if "torch-threads" in config.name and kind == "beside" else 1)
+        return Measurement(config.name, repeat, True, 1.0, sps), ""
+
+    monkeypatch.setattr(speed, "measure", fake)
+    alone, beside = speed.run_contention(configs, repeats=2, timeout=1.0)
+    assert len(alone) == 2 * len(configs) and len(beside) == 4 * len(configs)
+    first = configs[0].name
+    assert seen[:3] == [(first, "alone"), (first, "beside"), (first, "beside")]
+    rows = {r["config"]: r for r in speed.contention_rows(configs, alone, beside)}
+    dqn = rows["contention-dqn/cbd"]
+    assert dqn["ratio"] == pytest.approx(0.7) and dqn["worst_copy_ratio"] == pytest.approx(0.7)
+    assert dqn["goal"] == speed.CONTENTION_GOAL and dqn["status"] == "met"
+    assert rows["contention-ppo-Breakout-torch-threads/cbd"]["status"] == "n/a (not the default)"
+    assert rows["contention-sb3-dqn/sb3"]["status"] == "n/a (anchor)"
+    assert rows["contention-sb3-cbddqn/sb3"]["goal"] == speed.CONTENTION_GOAL
+    data = {
+        "date": "2026-01-01T00:00:00+00:00",
+        "command": "python -m benchmarks.speed --contention",
+        "machine": speed.machine_info(),
+        "quick": True,
+        "repeats": 2,
+        "rows": list(rows.values()),
+    }
+    text = speed.render_contention(data)
+    assert "| contention-dqn/cbd | 2,000 | 100 | 70 | 0.70 | 0.70 | >= 0.65 | met |" in text
+
+
+def test_contention_goal_is_missed_when_a_copy_fails() -> None:
+    config = speed.contention_configs(quick=True)[0]
+    alone = [Measurement(config.name, 0, True, 1.0, 100.0)]
+    beside = [
+        Measurement(config.name, 0, True, 1.0, 90.0),
+        Measurement(config.name, 0, False, 1.0, None, error="exit timeout after 1s"),
+    ]
+    (row,) = speed.contention_rows([config], alone, beside)
+    assert row["status"] == "missed" and row["failures"] == ["exit timeout after 1s"]
