@@ -6,12 +6,16 @@ The public API:
   up priors (numpy or torch), save/load without pickle.
 * :class:`CBDBeliefWrapper` and :class:`CBDBeliefVectorWrapper`: feed a store from an env and put
   ``info["cbd"]`` in every info dict.
+* :func:`evaluation_mode`: evaluate a policy through those wrappers (frozen store, no
+  blending, then everything as it was).
 * schedules (β, ε, temperature) and the smoothed Bellman strategies of Table 2.
 """
 
 from cbd_wrappers.beliefs import FrequencyBelief, GaussianBelief, gaussian_posterior
 from cbd_wrappers.categories import ConceptualCategories, OnlineKMeans, reported_categories
+from cbd_wrappers.evaluation import evaluation_mode, find_cbd_wrappers
 from cbd_wrappers.features import (
+    FlattenFeaturizer,
     OneHotFeaturizer,
     PixelFeaturizer,
     RunningNormalizer,
@@ -49,6 +53,7 @@ __all__ = [
     "ConstantSchedule",
     "CosineSchedule",
     "ExponentialSchedule",
+    "FlattenFeaturizer",
     "FrequencyBelief",
     "GaussianBelief",
     "LinearSchedule",
@@ -60,7 +65,9 @@ __all__ = [
     "bayesian",
     "clipped_max",
     "clipped_softmax",
+    "evaluation_mode",
     "expected_value",
+    "find_cbd_wrappers",
     "gaussian_posterior",
     "greedy",
     "make_featurizer",

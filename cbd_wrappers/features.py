@@ -3,7 +3,42 @@
 Every featuriser is a callable ``obs_batch -> (B, d) float32``.  The built-in ones also expose
 ``update(obs_batch)`` (learn running statistics), ``freeze()``, and ``state_dict()`` /
 ``load_state_dict()`` made only of numpy arrays, so a :class:`~cbd_wrappers.store.BeliefStore`
-can persist them without pickle.  A custom featuriser may be any plain callable.
+can persist them without pickle.
+
+The built-in featurisers, chosen from the observation space (:func:`make_featurizer`):
+
+* low-dimensional ``Box``: :class:`RunningNormalizer`; image ``Box``: :class:`PixelFeaturizer`;
+  ``Discrete`` / ``MultiDiscrete``: :class:`OneHotFeaturizer`; ``MultiBinary``: normalised;
+* ``Dict`` and ``Tuple`` of those leaves (``Box``, ``Discrete``, ``MultiDiscrete``,
+  ``MultiBinary``; nested allowed): :class:`FlattenFeaturizer`, each observation flattened
+  exactly as ``gymnasium.spaces.flatten`` flattens it (one-hot for the discrete leaves), in one
+  vectorised pass over the batch, then normalised like a vector ``Box``.
+
+**The custom featuriser contract.** ``featurizer=fn`` may be any callable that takes a batch of
+B observations *in the space's own batched layout*, exactly as ``gymnasium.vector`` batches
+them (``gymnasium.vector.utils.batch_space`` / ``concatenate``), and returns a (B, d) float
+array with the same d on every call:
+
+* ``Box``, ``Discrete``, ``MultiDiscrete``, ``MultiBinary``: a (B, *space.shape) array;
+* ``Dict``: a dict with the space's keys, each the batched layout of its subspace (a (B, ...)
+  array for an array leaf);
+* ``Tuple``: a tuple with one batched layout per subspace;
+* any other space (``Text``, ``Graph``, ``Sequence``...): a tuple of the B observations.
+
+It is the same layout everywhere: in :meth:`BeliefStore.encode`, :meth:`~BeliefStore.categorize`
+and :meth:`~BeliefStore.observe`, for one row (the single-env wrapper batches its observation
+as a batch of one, :func:`batch_one`) and for many (the vector wrapper hands over what the
+vector env returned). The output is checked: (B, d), finite, a constant width.
+
+Example (the layout a custom featuriser receives for a ``Tuple`` space):
+    >>> from gymnasium import spaces
+    >>> space = spaces.Tuple((spaces.Box(-1, 1, (2,)), spaces.Discrete(3)))
+    >>> one = (np.zeros(2, np.float32), 2)
+    >>> batch = batch_one(space, one)
+    >>> type(batch).__name__, batch[0].shape, batch[1].shape
+    ('tuple', (1, 2), (1,))
+    >>> FlattenFeaturizer(space).pre(batch).tolist()  # gymnasium.spaces.flatten, row by row
+    [[0.0, 0.0, 0.0, 0.0, 1.0]]
 
 Each built-in featuriser is split in two, ``self(obs) == self.from_pre(self.pre(obs))``:
 
@@ -15,19 +50,38 @@ Each built-in featuriser is split in two, ``self(obs) == self.from_pre(self.pre(
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Iterator, Mapping
 from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 from gymnasium import spaces
 
-FeaturizerFn = Callable[[np.ndarray], np.ndarray]
+FeaturizerFn = Callable[[Any], np.ndarray]
 
-SUPPORTED_OBSERVATION_SPACES = "Box (vectors or images), Discrete, MultiDiscrete, MultiBinary"
+SUPPORTED_OBSERVATION_SPACES = (
+    "Box (vectors or images), Discrete, MultiDiscrete, MultiBinary, and Dict or Tuple spaces of "
+    "those (nested allowed)"
+)
+# The spaces whose batched layout is one array with a leading batch axis.
+ARRAY_SPACES = (spaces.Box, spaces.Discrete, spaces.MultiDiscrete, spaces.MultiBinary)
+STRUCTURED_SPACES = (spaces.Dict, spaces.Tuple)
 
 
-def batch_length(obs: Any) -> int:
-    """The leading (batch) length of an array, or of the first leaf of a dict/tuple batch."""
+def batch_length(obs: Any, space: spaces.Space[Any] | None = None) -> int:
+    """The leading (batch) length of a batch in a space's batched layout.
+
+    With ``space``, the layout is checked (a ``Dict``'s keys, a ``Tuple``'s length, the same
+    length in every part) and a mismatch raises ``ValueError``; without it, the length of an
+    array or of the first part of a dict / tuple batch.
+
+    Example:
+        >>> from gymnasium import spaces
+        >>> space = spaces.Dict({"a": spaces.Box(-1, 1, (2,)), "b": spaces.Discrete(3)})
+        >>> batch_length({"a": np.zeros((5, 2)), "b": np.zeros(5, np.int64)}, space)
+        5
+    """
+    if space is not None and not isinstance(space, ARRAY_SPACES):
+        return _structure_length(space, obs, "observations")
     if isinstance(obs, dict):
         return batch_length(next(iter(obs.values())))
     if isinstance(obs, tuple):
@@ -36,6 +90,160 @@ def batch_length(obs: Any) -> int:
         return len(obs)
     except TypeError as exc:
         raise ValueError("observations must be a batch with a leading axis") from exc
+
+
+def _structure_length(space: spaces.Space[Any], obs: Any, where: str) -> int:
+    """B of a batch in ``space``'s batched layout; ``ValueError`` naming ``where`` if the
+    structure (keys, tuple length, batch lengths) does not fit the space."""
+    lengths = list(_part_lengths(space, obs, where))
+    if not lengths:
+        raise ValueError(f"{where} hold no arrays for {space}")
+    first_where, n = lengths[0]
+    for part, m in lengths[1:]:
+        if m != n:
+            raise ValueError(
+                f"observations must have one batch length: {first_where} has {n} rows, "
+                f"{part} has {m}"
+            )
+    return n
+
+
+def _part_lengths(space: spaces.Space[Any], obs: Any, where: str) -> Iterator[tuple[str, int]]:
+    if isinstance(space, spaces.Dict):
+        for key, sub in _dict_parts(space, obs, where):
+            yield from _part_lengths(space[key], sub, f"{where}[{key!r}]")
+        return
+    if isinstance(space, spaces.Tuple):
+        for i, sub in enumerate(_tuple_parts(space, obs, where)):
+            yield from _part_lengths(space[i], sub, f"{where}[{i}]")
+        return
+    if isinstance(space, ARRAY_SPACES):
+        shape = np.shape(obs)
+        if not shape:
+            raise ValueError(
+                f"{where} must be a batch with a leading axis for {space}, got a scalar"
+            )
+        yield where, shape[0]
+        return
+    if not isinstance(obs, tuple | list):  # gymnasium batches other spaces as a tuple
+        raise ValueError(
+            f"{where} must be a tuple of observations for {space} (its batched layout), "
+            f"got {type(obs).__name__}"
+        )
+    yield where, len(obs)
+
+
+def _dict_parts(space: spaces.Dict, obs: Any, where: str) -> Iterator[tuple[str, Any]]:
+    """The parts of a ``Dict`` batch in the space's key order; ``ValueError`` for wrong keys."""
+    if not isinstance(obs, Mapping):
+        raise ValueError(
+            f"{where} must be a dict with the keys {list(space.spaces)} for {space}, "
+            f"got {type(obs).__name__}"
+        )
+    if len(obs) != len(space.spaces) or any(key not in obs for key in space.spaces):
+        missing = [key for key in space.spaces if key not in obs]
+        extra = [key for key in obs if key not in space.spaces]
+        raise ValueError(
+            f"{where} must have the keys {list(space.spaces)} of the Dict space: "
+            f"missing {missing}, unexpected {extra}"
+        )
+    for key in space.spaces:
+        yield key, obs[key]
+
+
+def _tuple_parts(space: spaces.Tuple, obs: Any, where: str) -> tuple[Any, ...] | list[Any]:
+    """The parts of a ``Tuple`` batch; ``ValueError`` for a wrong type or length."""
+    if not isinstance(obs, tuple | list) or len(obs) != len(space.spaces):
+        got = f"length {len(obs)}" if isinstance(obs, tuple | list) else type(obs).__name__
+        raise ValueError(
+            f"{where} must be a tuple of {len(space.spaces)} parts for {space}, got {got}"
+        )
+    return obs
+
+
+def batch_one(space: spaces.Space[Any], obs: Any) -> Any:
+    """One unbatched observation as a batch of one in ``space``'s batched layout.
+
+    What ``gymnasium.vector.utils.concatenate(space, [obs], ...)`` gives, without its copies:
+    ``obs[None]`` for an array space, a dict / tuple of batches of one for ``Dict`` / ``Tuple``,
+    ``(obs,)`` for any other space. ``ValueError`` if a ``Dict``'s keys or a ``Tuple``'s length
+    do not fit the space.
+
+    Example:
+        >>> from gymnasium import spaces
+        >>> space = spaces.Dict({"pos": spaces.Box(-1, 1, (2,)), "mode": spaces.Discrete(3)})
+        >>> batch = batch_one(space, {"pos": np.zeros(2), "mode": 1})
+        >>> {key: value.shape for key, value in batch.items()}
+        {'mode': (1,), 'pos': (1, 2)}
+    """
+    return _batch_one(space, obs, "observation")
+
+
+def _batch_one(space: spaces.Space[Any], obs: Any, where: str) -> Any:
+    if isinstance(space, spaces.Dict):
+        return {
+            key: _batch_one(space[key], sub, f"{where}[{key!r}]")
+            for key, sub in _dict_parts(space, obs, where)
+        }
+    if isinstance(space, spaces.Tuple):
+        parts = _tuple_parts(space, obs, where)
+        return tuple(
+            _batch_one(sub, part, f"{where}[{i}]")
+            for i, (sub, part) in enumerate(zip(space.spaces, parts, strict=True))
+        )
+    if isinstance(space, ARRAY_SPACES):
+        return np.asarray(obs)[None]
+    return (obs,)
+
+
+def take_rows(space: spaces.Space[Any], batch: Any, rows: np.ndarray) -> Any:
+    """The rows ``rows`` (indices or a boolean mask) of a batch in ``space``'s batched layout.
+
+    Example:
+        >>> from gymnasium import spaces
+        >>> space = spaces.Tuple((spaces.Box(-1, 1, (2,)), spaces.Discrete(3)))
+        >>> part = take_rows(space, (np.zeros((4, 2)), np.arange(4)), np.array([1, 3]))
+        >>> part[0].shape, part[1].tolist()
+        ((2, 2), [1, 3])
+    """
+    if isinstance(space, spaces.Dict):
+        parts = _dict_parts(space, batch, "observations")
+        return {key: take_rows(space[key], sub, rows) for key, sub in parts}
+    if isinstance(space, spaces.Tuple):
+        parts = _tuple_parts(space, batch, "observations")
+        return tuple(
+            take_rows(sub, part, rows) for sub, part in zip(space.spaces, parts, strict=True)
+        )
+    if isinstance(space, ARRAY_SPACES):
+        return np.asarray(batch)[rows]
+    index = np.asarray(rows)
+    if index.dtype == bool:
+        index = np.flatnonzero(index)
+    return tuple(batch[int(i)] for i in index)
+
+
+def is_flattenable(space: spaces.Space[Any]) -> bool:
+    """Whether ``space`` is a ``Dict`` / ``Tuple`` (nested allowed) of array leaves only, which
+    :class:`FlattenFeaturizer` featurises."""
+    if isinstance(space, spaces.Dict):
+        return all(is_flattenable(sub) or isinstance(sub, ARRAY_SPACES) for sub in space.values())
+    if isinstance(space, spaces.Tuple):
+        return all(is_flattenable(sub) or isinstance(sub, ARRAY_SPACES) for sub in space.spaces)
+    return False
+
+
+def _leaves(space: spaces.Space[Any], where: str) -> Iterator[tuple[tuple[Any, ...], Any, str]]:
+    """(path, leaf space, name) of every array leaf, in ``gymnasium.spaces.flatten``'s order."""
+    if isinstance(space, spaces.Dict):
+        for key, sub in space.spaces.items():
+            for path, leaf, name in _leaves(sub, f"{where}[{key!r}]"):
+                yield (key, *path), leaf, name
+    elif isinstance(space, spaces.Tuple):
+        for i, sub in enumerate(space.spaces):
+            for path, leaf, name in _leaves(sub, f"{where}[{i}]"):
+                yield (i, *path), leaf, name
+    else:
+        yield (), space, where
 
 
 @runtime_checkable
@@ -332,19 +540,125 @@ class OneHotFeaturizer:
         """Stateless."""
 
 
+class FlattenFeaturizer(RunningNormalizer):
+    """``Dict`` / ``Tuple`` observations: flattened as ``gymnasium.spaces.flatten`` does, then
+    normalised with running statistics (:class:`RunningNormalizer`).
+
+    :meth:`pre` takes a batch in the space's batched layout (a dict of (B, ...) arrays for a
+    ``Dict``, a tuple for a ``Tuple``, nested as the space is) and returns the (B, d) rows that
+    ``np.stack([gymnasium.spaces.flatten(space, o) for o in observations])`` would give (in
+    float32, or float64 when a ``Box`` leaf is float64): one pass per leaf over the whole batch,
+    with no loop over the observations. Discrete leaves become one-hot rows, so a category's
+    centroid is a frequency per value.
+
+    Every leaf is validated on the way (``ValueError`` naming the leaf, e.g.
+    ``observations['pos']``): the keys and tuple lengths of the space, shape ``(B, *shape)``,
+    a numeric dtype, finite values, integers in range for ``Discrete`` / ``MultiDiscrete``,
+    0 or 1 for ``MultiBinary``.
+
+    Example:
+        >>> from gymnasium import spaces
+        >>> space = spaces.Dict({"pos": spaces.Box(-1, 1, (2,)), "mode": spaces.Discrete(3)})
+        >>> f = FlattenFeaturizer(space)
+        >>> f.pre({"pos": np.array([[0.5, -0.5]]), "mode": np.array([2])}).tolist()
+        [[0.0, 0.0, 1.0, 0.5, -0.5]]
+        >>> f.dim == spaces.flatdim(space)
+        True
+    """
+
+    def __init__(self, space: spaces.Dict | spaces.Tuple) -> None:
+        if not is_flattenable(space):
+            raise TypeError(
+                f"FlattenFeaturizer needs a Dict or Tuple space of Box, Discrete, MultiDiscrete "
+                f"or MultiBinary leaves, got {space}"
+            )
+        self.space = space
+        super().__init__((int(spaces.flatdim(space)),))
+        layout = []
+        start = 0
+        wide = False
+        for path, leaf, name in _leaves(space, "observations"):
+            width = int(spaces.flatdim(leaf))
+            layout.append((path, leaf, name, start, start + width))
+            start += width
+            wide = wide or (isinstance(leaf, spaces.Box) and leaf.dtype == np.float64)
+        self._layout = tuple(layout)
+        self.dtype = np.dtype(np.float64 if wide else np.float32)
+
+    def pre(self, obs: Any) -> np.ndarray:
+        """(B, d) flattened rows of a batch in the space's batched layout (validated)."""
+        n = _structure_length(self.space, obs, "observations")
+        out = np.zeros((n, self.dim), dtype=self.dtype)
+        for path, leaf, name, start, stop in self._layout:
+            part = obs
+            for key in path:
+                part = part[key]
+            _flatten_leaf(leaf, np.asarray(part), n, name, out[:, start:stop])
+        return out
+
+
+def _flatten_leaf(
+    space: spaces.Space[Any], x: np.ndarray, n: int, name: str, out: np.ndarray
+) -> None:
+    """Write ``gymnasium.spaces.flatten`` of each of the n rows of leaf ``x`` into ``out``."""
+    shape = (n, *(space.shape or ()))
+    if x.shape != shape:
+        expected = ", ".join(["B", *map(str, shape[1:])])
+        raise ValueError(f"{name} must have shape ({expected}) for {space} (B={n}), got {x.shape}")
+    kind = x.dtype.kind
+    if kind not in "biuf":
+        raise ValueError(f"{name} must be numeric, got dtype {x.dtype}")
+    if kind == "f" and not np.isfinite(x).all():
+        raise ValueError(f"{name} contains NaN or inf")
+    if isinstance(space, spaces.Box):
+        out[:] = x.reshape(n, -1)
+        return
+    if kind == "f" and not (x == np.round(x)).all():
+        raise ValueError(f"{name} must hold integers for {space}")
+    if isinstance(space, spaces.MultiBinary):
+        if ((x != 0) & (x != 1)).any():
+            raise ValueError(f"{name} must hold 0 or 1 for {space}")
+        out[:] = x.reshape(n, -1)
+        return
+    if isinstance(space, spaces.Discrete):
+        rel = x.astype(np.int64) - int(space.start)
+        if n and ((rel < 0).any() or (rel >= int(space.n)).any()):
+            raise ValueError(f"{name} out of range for {space}")
+        out[np.arange(n), rel] = 1
+        return
+    assert isinstance(space, spaces.MultiDiscrete)
+    rel = (x.astype(np.int64) - space.start).reshape(n, -1)
+    nvec = space.nvec.reshape(-1)
+    if n and ((rel < 0).any() or (rel >= nvec).any()):
+        raise ValueError(f"{name} out of range for {space}")
+    offsets = np.concatenate([[0], np.cumsum(nvec)[:-1]])
+    np.put_along_axis(out, rel + offsets, 1, axis=1)
+
+
 class CallableFeaturizer:
     """Adapt a user callable ``obs_batch -> (B, d)`` to the featuriser interface.
 
-    Its output is checked: it must be two-dimensional with one row per observation and finite.
+    The callable receives batches in the observation space's batched layout (the contract in
+    this module's docstring); with ``space`` given, a batch's structure (a ``Dict``'s keys, a
+    ``Tuple``'s length, one batch length) is checked before the call. Its output is checked: it
+    must be two-dimensional with one row per observation, finite, and of a constant width.
+
+    Example:
+        >>> from gymnasium import spaces
+        >>> space = spaces.Dict({"a": spaces.Box(-1, 1, (2,)), "b": spaces.Box(-1, 1, (1,))})
+        >>> f = CallableFeaturizer(lambda o: np.concatenate([o["a"], o["b"]], axis=1), space)
+        >>> f({"a": np.zeros((3, 2)), "b": np.ones((3, 1))}).shape
+        (3, 3)
     """
 
-    def __init__(self, fn: FeaturizerFn) -> None:
+    def __init__(self, fn: FeaturizerFn, space: spaces.Space[Any] | None = None) -> None:
         self.fn = fn
+        self.space = space
         self.dim = -1
         self.stateless = True
 
-    def __call__(self, obs: np.ndarray) -> np.ndarray:
-        n = batch_length(obs)
+    def __call__(self, obs: Any) -> np.ndarray:
+        n = batch_length(obs, self.space)
         x = np.asarray(self.fn(obs), dtype=np.float32)
         if x.ndim != 2 or len(x) != n:
             raise ValueError(
@@ -395,11 +709,12 @@ def make_featurizer(
 ) -> StatefulFeaturizer:
     """Choose the featuriser for ``observation_space`` (``"auto"``), or wrap a custom callable.
 
-    ``featurizer`` may be ``"auto"``, ``"normalize"``, ``"pixels"``, ``"onehot"`` or a callable.
-    Raises ``TypeError`` for spaces that have no built-in featuriser.
+    ``featurizer`` may be ``"auto"``, ``"normalize"``, ``"pixels"``, ``"onehot"`` or a callable
+    (the contract in this module's docstring). Raises ``TypeError`` for spaces that have no
+    built-in featuriser (``Text``, ``Graph``, ``Sequence``, or a ``Dict`` / ``Tuple`` holding one).
     """
     if callable(featurizer):
-        return CallableFeaturizer(featurizer)
+        return CallableFeaturizer(featurizer, observation_space)
     kinds = ("auto", "normalize", "pixels", "onehot")
     if featurizer not in kinds:
         raise ValueError(f"featurizer must be one of {kinds} or a callable, got {featurizer!r}")
@@ -415,11 +730,14 @@ def make_featurizer(
         return OneHotFeaturizer.from_space(space)
     elif isinstance(space, spaces.MultiBinary) and featurizer in ("auto", "normalize"):
         return RunningNormalizer(tuple(np.atleast_1d(space.shape)))
+    elif is_flattenable(space) and featurizer in ("auto", "normalize"):
+        return FlattenFeaturizer(space)  # type: ignore[arg-type]
     if featurizer != "auto":
         raise TypeError(f"featurizer {featurizer!r} does not apply to {space}")
     raise TypeError(
         f"unsupported observation space {type(space).__name__}: the built-in featurisers handle "
         f"{SUPPORTED_OBSERVATION_SPACES}. For other spaces pass featurizer=<callable mapping a "
-        "batch of observations to a (B, d) float array>, or flatten the space first "
-        "(e.g. gymnasium.wrappers.FlattenObservation)."
+        "batch of observations in the space's batched layout (as gymnasium.vector batches it: "
+        "a dict of (B, ...) arrays for Dict, a tuple of the B observations for Text) to a "
+        "(B, d) float array>; see cbd_wrappers.features."
     )

@@ -14,6 +14,7 @@ import os
 import weakref
 import zipfile
 from collections.abc import Mapping
+from functools import partial
 from typing import Any, BinaryIO
 
 import numpy as np
@@ -24,9 +25,12 @@ from cbd_wrappers.actions import ActionMap
 from cbd_wrappers.beliefs import FrequencyBelief, GaussianBelief
 from cbd_wrappers.categories import ConceptualCategories, reported_categories
 from cbd_wrappers.features import (
+    ARRAY_SPACES,
+    STRUCTURED_SPACES,
     FeaturizerFn,
     RunningNormalizer,
     batch_length,
+    batch_one,
     make_featurizer,
 )
 from cbd_wrappers.threads import DEFAULT_THREADS, ThreadLimit
@@ -50,9 +54,21 @@ class BeliefStore:
       (``atanh`` of the action rescaled to [-1, 1] when the box is bounded); ``prior(k)`` is
       ``(mean, var)``, each (B, D) float32, with ``var >= var_floor``.
 
-    Bad input (NaN/inf, wrong shapes, out-of-range actions) raises ``ValueError`` before any state
-    changes. ``freeze()`` stops all learning, as for Gymnasium's ``NormalizeObservation``; pairs
-    still waiting in an attached wrapper's batch are credited first.
+    Observations go in as a batch in the observation space's batched layout, as
+    ``gymnasium.vector`` batches them: a (B, *shape) array for ``Box``, ``Discrete``,
+    ``MultiDiscrete`` and ``MultiBinary``; a dict of batches (one per key) for ``Dict``; a tuple
+    of batches for ``Tuple``. ``Dict`` and ``Tuple`` spaces of array leaves work without a
+    featuriser (:class:`~cbd_wrappers.features.FlattenFeaturizer`: ``gymnasium.spaces.flatten``
+    of every row, then normalised). A custom ``featurizer`` is a callable that takes exactly
+    that batch and returns a (B, d) float array; it gets the same layout from every method
+    (:meth:`encode`, :meth:`categorize`, :meth:`observe`, and the one-row :meth:`encode_one`,
+    which batches its observation as a batch of one), so it serves both wrappers alike (see
+    :mod:`cbd_wrappers.features`).
+
+    Bad input (NaN/inf, wrong shapes or keys, out-of-range actions) raises ``ValueError`` before
+    any state changes. ``freeze()`` stops all learning, as for Gymnasium's
+    ``NormalizeObservation``; pairs still waiting in an attached wrapper's batch are credited
+    first.
 
     One observation takes one way through (see :class:`ConceptualCategories`): it is validated
     and categorised once (:meth:`encode`, or inside :meth:`observe`), and its category travels
@@ -179,6 +195,18 @@ class BeliefStore:
         self._obs_shape = tuple(observation_space.shape or ())
         self._obs_ndim = len(self._obs_shape) + 1
         self._custom_featurizer = self._featurizer_kind == "custom"
+        # Dict / Tuple batches, flattened (and validated) by the FlattenFeaturizer's pre().
+        self._structured = not self._custom_featurizer and isinstance(
+            observation_space, STRUCTURED_SPACES
+        )
+        # Observations whose batch is one array (what report=False can hold in its rows).
+        self.array_observations = not self._custom_featurizer and not self._structured
+        # One observation as a batch of one: obs[None] for array spaces, else the space's layout.
+        self._batch_one = (
+            None
+            if isinstance(observation_space, ARRAY_SPACES)
+            else partial(batch_one, observation_space)
+        )
         self._obs_range: tuple[Any, Any] | None = None
         if isinstance(observation_space, spaces.Discrete):
             start = int(observation_space.start)
@@ -190,7 +218,7 @@ class BeliefStore:
             )
         elif isinstance(observation_space, spaces.MultiBinary):
             self._obs_range = (0, 2)
-        self._plain_layout = not self._custom_featurizer and self._obs_range is None
+        self._plain_layout = self.array_observations and self._obs_range is None
         # encode_one's shortcut: one vector observation goes to the k-means as it is (the
         # shuffled ablation draws its categories in encode, so it takes the general way).
         self._row_is_obs = (
@@ -345,9 +373,9 @@ class BeliefStore:
         """Validate and categorise a batch once: ``(z, k)`` (see
         :meth:`ConceptualCategories.encode`); ``k`` is ``-1`` before the first fit, where the
         reported category is 0. Changes nothing."""
-        if self._custom_featurizer:  # any batch the callable takes (dicts, tuples...)
-            batch_length(obs)
-            return self.ccf.encode(obs)
+        if not self.array_observations:  # the featuriser's pre() validates the batch's layout
+            z, k = self.ccf.encode(obs)
+            return z, self._shuffle(k) if self._shuffled else k
         x = obs if type(obs) is np.ndarray else np.asarray(obs)
         if not (
             self._plain_layout
@@ -364,7 +392,8 @@ class BeliefStore:
         return z, ccf.assign_pre(z)
 
     def categorize(self, obs: Any) -> np.ndarray:
-        """(B, *obs_shape) observations -> (B,) int64 categories. Changes nothing."""
+        """A batch of B observations (the space's batched layout, e.g. (B, *obs_shape)) -> (B,)
+        int64 categories. Changes nothing."""
         k = self.encode(obs)[1]
         # Only rows categorised before the first fit are -1; after it k is final (and fresh).
         return k if self.ccf.kmeans.centroids is not None else reported_categories(k)
@@ -380,7 +409,8 @@ class BeliefStore:
             and obs.dtype.kind == "f"
         ):  # a vector observation is its normaliser's input row: categorised as it is
             return obs, self.ccf.assign_pre(obs)
-        z, k = self.encode(np.asarray(obs)[None])
+        one = self._batch_one
+        z, k = self.encode(np.asarray(obs)[None] if one is None else one(obs))
         return z[0], int(k[0])
 
     def categorize_one(self, obs: Any) -> int:
@@ -391,9 +421,14 @@ class BeliefStore:
         """Credit a batch of executed (observation, action) pairs to their categories."""
         if self.frozen:
             return
-        n = self._check_layout(obs)
-        internal = self.actions.internal(self.check_actions(actions, n))
-        z, k = self.ccf.encode(obs)  # the last check (finite values) before any state changes
+        if self._structured:  # flattening validates every leaf: done once, before the actions
+            z = self.ccf.featurizer.pre(obs)
+            internal = self.actions.internal(self.check_actions(actions, len(z)))
+            k = self.ccf.assign_pre(z)
+        else:
+            n = self._check_layout(obs)
+            internal = self.actions.internal(self.check_actions(actions, n))
+            z, k = self.ccf.encode(obs)  # the last check (finite values) before any state changes
         self._credit(z, internal, self._shuffle(k) if self._shuffled else k)
 
     def credit(self, z: np.ndarray, actions: np.ndarray, categories: np.ndarray) -> None:
@@ -544,8 +579,10 @@ class BeliefStore:
     def check_observations(self, obs: Any) -> int:
         """Raise ``ValueError`` unless ``obs`` is a finite batch for the space; return B."""
         n = self._check_layout(obs)
+        if not self.array_observations:  # checked by _check_layout (or the custom callable's)
+            return n
         x = np.asarray(obs)
-        if self._featurizer_kind != "custom" and x.dtype.kind == "f" and not np.isfinite(x).all():
+        if x.dtype.kind == "f" and not np.isfinite(x).all():
             raise ValueError("observations contain NaN or inf")
         return n
 
@@ -553,7 +590,9 @@ class BeliefStore:
         """:meth:`check_observations` but for finiteness, which :meth:`encode` checks on the
         scores it computes anyway; return B."""
         if self._custom_featurizer:
-            return batch_length(obs)
+            return batch_length(obs, self.observation_space)
+        if self._structured:  # every leaf, its values too: a Dict / Tuple has no cheaper check
+            return len(self.ccf.featurizer.pre(obs))
         x = obs if type(obs) is np.ndarray else np.asarray(obs)
         shape = x.shape
         if shape[1:] != self._obs_shape or len(shape) != self._obs_ndim:

@@ -2,17 +2,34 @@
 
 from __future__ import annotations
 
+import math
+import numbers
+import warnings
+from collections.abc import Callable
 from typing import Any, SupportsFloat
 
 import gymnasium as gym
 import numpy as np
 from gymnasium.vector import AutoresetMode, VectorEnv, VectorWrapper
 
+from cbd_wrappers.features import take_rows
 from cbd_wrappers.pair_rows import PairRows
 from cbd_wrappers.schedules import ConstantSchedule, Schedule, as_schedule
 from cbd_wrappers.store import BeliefStore
 
 _SEED_SALT = 0xCBD
+
+BetaLike = float | Schedule | Callable[[int], float]
+
+BLEND_WARNING = (
+    "{name}(blend_actions=True) replaces the agent's action by a draw from the category prior on "
+    "a fraction beta of the steps, so a learner that stores the action it chose (SB3's PPO, DQN "
+    "and SAC, and most off-the-shelf learners) trains on actions that did not run. The learner "
+    'must train on info["cbd"]["action"], the executed action: pass reads_executed_action=True '
+    "if it does. SB3 users: use cbd_wrappers.sb3.CBDDQN / CBDSAC / CBDPPO, which blend inside "
+    "the algorithm; or turn blending off (blend_actions=False). To evaluate through a blending "
+    "wrapper: with cbd_wrappers.evaluation_mode(env): evaluate_policy(model, env)."
+)
 
 
 def _make_rng(seed: int | None) -> np.random.Generator:
@@ -28,12 +45,49 @@ def _check_report(report: bool, blend_actions: bool, store: BeliefStore) -> bool
         return True
     if blend_actions:
         raise ValueError("blend_actions=True draws from each step's category: it needs report=True")
-    if store._custom_featurizer:
+    if not store.array_observations:
         raise ValueError(
             "report=False holds observations in an array until they are credited: it needs an "
-            "array observation space, not a custom featurizer's"
+            "array observation space, not a Dict or Tuple space or a custom featurizer's"
         )
     return False
+
+
+def _check_beta(beta: Any) -> BetaLike:
+    """The wrappers' ``beta``: a number in [0, 1], a :class:`Schedule` that stays in [0, 1], or
+    a callable ``step -> β`` (its value at step 0 must be in [0, 1]); ``ValueError`` otherwise."""
+    if isinstance(beta, Schedule):
+        for end in (beta.start, beta.end):  # monotone: every value lies between the two
+            if not 0.0 <= float(end) <= 1.0:
+                raise ValueError(
+                    f"beta must stay in [0, 1]: the schedule goes from {beta.start} to {beta.end}"
+                )
+        return beta
+    if isinstance(beta, numbers.Real) and not isinstance(beta, bool):
+        value = float(beta)
+        if not (math.isfinite(value) and 0.0 <= value <= 1.0):
+            raise ValueError(f"beta must be a number in [0, 1], got {beta!r}")
+        return value
+    if callable(beta):
+        first = beta(0)
+        if (
+            isinstance(first, bool)
+            or not isinstance(first, numbers.Real)
+            or not 0.0 <= float(first) <= 1.0
+        ):
+            raise ValueError(
+                f"beta must be a schedule (a callable step -> beta in [0, 1]); beta(0) is {first!r}"
+            )
+        return beta
+    raise ValueError(
+        f"beta must be a number in [0, 1] or a schedule (a callable step -> beta), got {beta!r}"
+    )
+
+
+def _warn_blending(wrapper: Any, reads_executed_action: bool) -> None:
+    """The warning of a blending wrapper whose learner may not read the executed action."""
+    if wrapper.blend_actions and not reads_executed_action:
+        warnings.warn(BLEND_WARNING.format(name=type(wrapper).__name__), UserWarning, stacklevel=3)
 
 
 class CBDBeliefWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
@@ -45,12 +99,25 @@ class CBDBeliefWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
     * ``step(a)`` credits (previous observation, executed action) to the store, unless the store
       is frozen, under the category that was reported for that observation. Pairs are credited
       in batches of ``flush_every`` (1 credits each at once); call :meth:`flush` before reading
-      counts or saving mid-run (``close`` and ``store.freeze()`` flush too). β follows
-      ``beta`` (a number or a :class:`Schedule`) over the wrapper's learning steps.
+      counts or saving mid-run (``close``, ``store.freeze()`` and ``store.save()`` flush too). β
+      follows ``beta`` (a number in [0, 1], a :class:`Schedule`, or a callable ``step -> β``)
+      over the wrapper's learning steps.
     * ``blend_actions=True`` does policy shaping: with probability β the agent's action is
       replaced by a draw from the current category's prior. For discrete actions this samples
-      exactly from ``b = (1-β)π + βP_k``. ``info["cbd"]["action"]`` is what was executed: train
-      on that.
+      exactly from ``b = (1-β)π + βP_k``. ``info["cbd"]["action"]`` is what was executed: the
+      learner must train on that. An off-the-shelf learner (SB3's PPO, DQN, SAC...) stores the
+      action it chose instead, so the wrapper warns (``UserWarning``) unless
+      ``reads_executed_action=True`` says the learner reads ``info["cbd"]["action"]``. SB3 users
+      want :mod:`cbd_wrappers.sb3` (``CBDDQN``, ``CBDSAC``, ``CBDPPO``) instead.
+    * Evaluate through a blending wrapper with
+      ``with evaluation_mode(env): evaluate_policy(model, env)``
+      (:func:`cbd_wrappers.evaluation_mode`): the store is frozen and blending is off for the
+      block, then both are restored, so the score is the policy's own and the evaluation
+      episodes teach the store nothing.
+    * Observations may come from any space the store featurises: ``Box``, ``Discrete``,
+      ``MultiDiscrete``, ``MultiBinary``, and ``Dict`` / ``Tuple`` of those out of the box, or
+      any space with a custom ``featurizer``, which receives a batch of one in the space's
+      batched layout (see :mod:`cbd_wrappers.features`).
     * ``report=False``, for a learner that needs the beliefs only (it looks up priors itself):
       no ``info["cbd"]``, and the observations wait uncategorised in the batch, to be validated
       and categorised in one call when their pairs are credited. The store learns the same
@@ -79,11 +146,13 @@ class CBDBeliefWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         self,
         env: gym.Env,
         store: BeliefStore | None = None,
-        beta: float | Schedule = 0.0,
+        beta: BetaLike = 0.0,
         blend_actions: bool = False,
         seed: int | None = None,
         flush_every: int = 256,
         report: bool = True,
+        *,
+        reads_executed_action: bool = False,
         **store_kwargs: Any,
     ) -> None:
         gym.utils.RecordConstructorArgs.__init__(
@@ -94,13 +163,15 @@ class CBDBeliefWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
             seed=seed,
             flush_every=flush_every,
             report=report,
+            reads_executed_action=reads_executed_action,
             **store_kwargs,
         )
         gym.Wrapper.__init__(self, env)
         if store is not None and store_kwargs:
             raise TypeError(f"pass either a store or store options, not both: {list(store_kwargs)}")
+        beta = _check_beta(beta)
         self.store = store or BeliefStore(env.observation_space, env.action_space, **store_kwargs)
-        self.beta_schedule = as_schedule(beta)
+        self.beta_schedule = beta if callable(beta) else as_schedule(beta)
         # A constant β is read once instead of on every step.
         self._constant_beta = (
             float(self.beta_schedule.end)
@@ -114,6 +185,8 @@ class CBDBeliefWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         self._category = 0
         self.report = _check_report(report, self.blend_actions, self.store)
         self._rows = PairRows(self.store, flush_every, raw=not self.report)
+        self.reads_executed_action = bool(reads_executed_action)
+        _warn_blending(self, self.reads_executed_action)
 
     @property
     def beta(self) -> float:
@@ -210,6 +283,11 @@ class CBDBeliefVectorWrapper(VectorWrapper):
       ``credited`` (N,) say which were drawn from the prior and which were fed to the store.
     * ``report=False``: no ``info["cbd"]``; the observations are validated and categorised in
       one batch when their pairs are credited (see :class:`CBDBeliefWrapper`).
+    * ``blend_actions=True`` warns unless ``reads_executed_action=True``, and
+      ``with evaluation_mode(env): evaluate_policy(model, env)`` evaluates the policy's own
+      actions with a frozen store, as for :class:`CBDBeliefWrapper`.
+    * ``Dict`` / ``Tuple`` observations arrive as the vector env batches them (a dict / tuple of
+      (N, ...) arrays), and a custom ``featurizer`` receives exactly that batch.
     * Pairs are credited in batches of at least ``flush_every`` (see :meth:`flush`).
     * β advances by the number of credited env steps, like CleanRL's ``global_step``.
     * The store lives in this (main) process, so ``AsyncVectorEnv`` works as well as
@@ -229,20 +307,23 @@ class CBDBeliefVectorWrapper(VectorWrapper):
         self,
         env: VectorEnv,
         store: BeliefStore | None = None,
-        beta: float | Schedule = 0.0,
+        beta: BetaLike = 0.0,
         blend_actions: bool = False,
         seed: int | None = None,
         flush_every: int = 256,
         report: bool = True,
+        *,
+        reads_executed_action: bool = False,
         **store_kwargs: Any,
     ) -> None:
         super().__init__(env)
         if store is not None and store_kwargs:
             raise TypeError(f"pass either a store or store options, not both: {list(store_kwargs)}")
+        beta = _check_beta(beta)
         self.store = store or BeliefStore(
             env.single_observation_space, env.single_action_space, **store_kwargs
         )
-        self.beta_schedule = as_schedule(beta)
+        self.beta_schedule = beta if callable(beta) else as_schedule(beta)
         self.blend_actions = bool(blend_actions)
         self.autoreset_mode = AutoresetMode(
             env.metadata.get("autoreset_mode", AutoresetMode.NEXT_STEP)
@@ -269,6 +350,8 @@ class CBDBeliefVectorWrapper(VectorWrapper):
         # path: the same checks and numbers as the batch of one, without the batch bookkeeping.
         self._one = self.num_envs == 1
         self._one_obs_shape = (1, *self.store._obs_shape)
+        self.reads_executed_action = bool(reads_executed_action)
+        _warn_blending(self, self.reads_executed_action)
 
     @property
     def beta(self) -> float:
@@ -307,7 +390,12 @@ class CBDBeliefVectorWrapper(VectorWrapper):
             self._resetting[:] = False
         else:
             mask = np.asarray(mask, dtype=bool)
-            self._rows.observe(*self.store.encode(obs[mask]), rows=np.flatnonzero(mask))
+            part = (
+                obs[mask]
+                if type(obs) is np.ndarray
+                else take_rows(self.single_observation_space, obs, mask)
+            )
+            self._rows.observe(*self.store.encode(part), rows=np.flatnonzero(mask))
             self._resetting[mask] = False
         self._has_obs = True
         self._categories = self._rows.current_categories()

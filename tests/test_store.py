@@ -92,9 +92,11 @@ def test_bad_categories_raise():
 @pytest.mark.parametrize(
     "space",
     [
-        spaces.Dict({"a": spaces.Box(-1, 1, (2,))}),
-        spaces.Tuple((spaces.Discrete(2), spaces.Discrete(3))),
         spaces.Text(5),
+        spaces.Graph(spaces.Box(-1, 1, (2,)), None),
+        spaces.Sequence(spaces.Discrete(3)),
+        spaces.Dict({"a": spaces.Box(-1, 1, (2,)), "b": spaces.Text(3)}),
+        spaces.Tuple((spaces.Discrete(2), spaces.Sequence(spaces.Discrete(3)))),
     ],
 )
 def test_unsupported_observation_space_names_the_supported_ones_and_the_escape_hatch(space):

@@ -98,8 +98,12 @@ ACTION_SPACES = [
     [
         {},
         {"flush_every": 1},
-        {"flush_every": 7, "beta": 0.5, "blend_actions": True},
-        {"beta": LinearSchedule(1.0, 0.0, 150), "blend_actions": True},
+        {"flush_every": 7, "beta": 0.5, "blend_actions": True, "reads_executed_action": True},
+        {
+            "beta": LinearSchedule(1.0, 0.0, 150),
+            "blend_actions": True,
+            "reads_executed_action": True,
+        },
         {"ablation": "shuffled_categories"},
         {"ablation": "uniform_prior", "flush_every": 3},
     ],

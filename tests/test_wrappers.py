@@ -27,7 +27,14 @@ def trained_store(env_id: str, **kw) -> BeliefStore:
 def test_check_env_passes_with_a_frozen_store(env_id, blend):
     store = trained_store(env_id)
     store.freeze()
-    env = CBDBeliefWrapper(gym.make(env_id), store=store, beta=0.5, blend_actions=blend, seed=0)
+    env = CBDBeliefWrapper(
+        gym.make(env_id),
+        store=store,
+        beta=0.5,
+        blend_actions=blend,
+        seed=0,
+        reads_executed_action=True,
+    )
     check_env(env, skip_render_check=True)
 
 
@@ -63,7 +70,12 @@ def push_right_store() -> BeliefStore:
 def test_blend_actions_draws_from_the_prior_at_rate_beta():
     store = push_right_store()
     env = CBDBeliefWrapper(
-        gym.make("CartPole-v1"), store=store, beta=0.3, blend_actions=True, seed=3
+        gym.make("CartPole-v1"),
+        store=store,
+        beta=0.3,
+        blend_actions=True,
+        seed=3,
+        reads_executed_action=True,
     )
     env.reset(seed=3)
     blended, executed_right = [], []
@@ -138,7 +150,11 @@ def test_vector_wrapper_counts_executed_actions_only(kind, mode):
 def test_vector_wrapper_blends_and_reports_executed_actions():
     store = push_right_store()
     envs = CBDBeliefVectorWrapper(
-        make_vec("sync", AutoresetMode.NEXT_STEP, n=8), store=store, beta=0.25, blend_actions=True
+        make_vec("sync", AutoresetMode.NEXT_STEP, n=8),
+        store=store,
+        beta=0.25,
+        blend_actions=True,
+        reads_executed_action=True,
     )
     envs.reset(seed=0)
     rates = []
