@@ -47,7 +47,8 @@ from collections.abc import Callable
 from dataclasses import asdict, dataclass, replace
 from typing import Any, TypeVar
 
-from benchmarks.run import REPO_ROOT, Job, is_done, run_job
+from benchmarks.core.paths import REPO_ROOT
+from benchmarks.run import Job, is_done, run_job
 
 T = TypeVar("T")
 MANIFEST = "checkpoint.json"  # cleanrl_cbd.checkpoint's manifest, one per run folder
@@ -97,7 +98,7 @@ def require_ray() -> Any:
 
 def code_root() -> str:
     """The repository root as this process imported it (on a node: Ray's copy of the code)."""
-    return os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    return REPO_ROOT
 
 
 def localize(job: Job, parent: str, python: str = sys.executable) -> Job:

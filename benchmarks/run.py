@@ -29,9 +29,9 @@ from concurrent.futures import ThreadPoolExecutor, as_completed
 from dataclasses import dataclass
 from typing import Any
 
+from benchmarks.core.paths import REPO_ROOT
+from benchmarks.core.provenance import provenance
 from benchmarks.suites import SUITES, TUNED_DIR, Run, TunedConfigError, get_suite, resolve_tuned
-
-REPO_ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 
 @dataclass(frozen=True)
@@ -95,6 +95,11 @@ def run_job(job: Job, cwd: str = REPO_ROOT) -> dict[str, Any]:
     command = [*job.command, "--resume", job.run_dir] if resume else list(job.command)
     with open(os.path.join(job.run_dir, "command.json"), "w", encoding="utf-8") as fh:
         json.dump({"command": command, "cwd": cwd}, fh)
+    # A resumed run keeps the provenance of its start beside that of each continuation.
+    name = "provenance.json" if not resume else f"provenance-resume-{int(time.time())}.json"
+    with open(os.path.join(job.run_dir, name), "w", encoding="utf-8") as fh:
+        json.dump(provenance(command, cwd), fh, indent=2)
+        fh.write("\n")
     env = dict(os.environ, OMP_NUM_THREADS="1", MKL_NUM_THREADS="1")
     start = time.time()
     mode = "a" if resume else "w"

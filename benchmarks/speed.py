@@ -25,11 +25,9 @@ from __future__ import annotations
 
 import argparse
 import datetime
-import importlib.metadata
 import json
 import math
 import os
-import platform
 import re
 import shlex
 import shutil
@@ -45,11 +43,10 @@ from typing import Any, Literal
 
 import numpy as np
 
+from benchmarks.core.paths import REPO_ROOT
+from benchmarks.core.provenance import code_version, machine
 from benchmarks.stats import MIN_RUNS_FOR_CI, bootstrap_ci
 
-# As in benchmarks/run.py; importing that module loads cbd_wrappers, which would add to the wall
-# clock of the SB3 children (they run this module).
-REPO_ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 Impl = Literal["cbd", "off", "sb3", "cleanrl"]
 CLEANRL_RUN = os.path.normpath(
     os.path.join(REPO_ROOT, "..", "shared", "anchors", "cleanrl", "run.sh")
@@ -680,37 +677,14 @@ def main_job_goal(summary: dict[str, dict[str, Any]]) -> dict[str, Any] | None:
 
 # ---------------------------------------------------------------------------- report
 def machine_info() -> dict[str, Any]:
-    """Cores, CPU model (``/proc/cpuinfo``), Python and library versions."""
-    import numpy
+    """The commit, the machine and versions (:func:`benchmarks.core.provenance.machine`), torch's
+    default thread count and the load average before the runs."""
     import torch
-
-    model = platform.processor() or "unknown"
-    try:
-        with open("/proc/cpuinfo", encoding="utf-8") as fh:
-            names = [line.split(":", 1)[1].strip() for line in fh if line.startswith("model name")]
-        model = names[0] if names else model
-    except OSError:
-        pass
-    usable = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
-    versions = {}
-    for package in ("gymnasium", "stable-baselines3"):
-        try:
-            versions[package] = importlib.metadata.version(package)
-        except importlib.metadata.PackageNotFoundError:
-            versions[package] = "not installed"
-    from benchmarks.tune import code_version
 
     return {
         "code": code_version(REPO_ROOT),
-        "nproc": usable,
-        "cpu_count": os.cpu_count(),
-        "cpu_model": model,
-        "python": platform.python_version(),
-        "torch": torch.__version__,
+        **machine(),
         "torch_threads": torch.get_num_threads(),
-        "numpy": numpy.__version__,
-        **versions,
-        "platform": platform.platform(),
         "load_average": [round(x, 2) for x in os.getloadavg()],
     }
 

@@ -33,8 +33,9 @@ from concurrent.futures import ThreadPoolExecutor
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
+from benchmarks.core.provenance import code_version
 from benchmarks.report import load_run
-from benchmarks.run import REPO_ROOT, Job, run_job
+from benchmarks.run import Job, run_job
 from benchmarks.suites import (
     TUNED_DIR,
     EnvSpec,
@@ -387,28 +388,6 @@ def _ensure_sqlite_dir(storage: str) -> None:
         folder = os.path.dirname(storage[len("sqlite:///") :])
         if folder:
             os.makedirs(folder, exist_ok=True)
-
-
-_DATA = (":(exclude)benchmarks/tuned", ":(exclude)benchmarks/results")  # written by the runs
-
-
-def code_version(root: str = REPO_ROOT) -> str:
-    """The commit the trial's scripts ran from, ``+dirty`` when tracked files other than the
-    results and studies differ from it (``unknown`` outside a git checkout): a study can span
-    commits, and the reader should see which trials ran on which code."""
-    import subprocess
-
-    try:
-        head = subprocess.run(
-            ["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True, check=True
-        ).stdout.strip()
-        dirty = subprocess.run(
-            ["git", "status", "--porcelain", "--untracked-files=no", "--", ".", *_DATA],
-            cwd=root, capture_output=True, text=True, check=True,
-        ).stdout.strip()  # fmt: skip
-    except (OSError, subprocess.CalledProcessError):
-        return "unknown"
-    return head + ("+dirty" if dirty else "")
 
 
 def tune(

@@ -1,0 +1,62 @@
+"""Every suite run records what it ran on: the commit, the machine, the versions and the command
+as a user would type it in the repository (``benchmarks/core/provenance.py``)."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+from types import SimpleNamespace
+
+from benchmarks.core import provenance as prov
+from benchmarks.core.paths import REPO_ROOT
+from benchmarks.run import Job, run_job
+
+
+def test_the_runner_writes_provenance_into_each_run_folder(tmp_path: Path) -> None:
+    finish = "import sys, pathlib; pathlib.Path(sys.argv[-1], 'DONE').write_text('done')"
+    run_dir = tmp_path / "run"
+    script = os.path.join(REPO_ROOT, "cleanrl_cbd", "cbd_dqn.py")
+    command = (sys.executable, "-c", finish, script, "--seed", "1000", str(run_dir))
+    job = Job(SimpleNamespace(rel_dir="run"), str(run_dir), command)  # type: ignore[arg-type]
+    assert run_job(job)["status"] == "ok"
+    record = json.loads((run_dir / "provenance.json").read_text())
+    head = subprocess.run(
+        ["git", "rev-parse", "HEAD"], cwd=REPO_ROOT, capture_output=True, text=True, check=True
+    ).stdout.strip()
+    assert record["code"] in (head, head + "+dirty")
+    # The interpreter is "python", paths inside the checkout are relative to it, others stay.
+    assert record["command"].startswith("python -c ")
+    assert " cleanrl_cbd/cbd_dqn.py --seed 1000 " in record["command"]
+    assert record["command"].endswith(str(run_dir))
+    for key in ("cpu_model", "nproc", "python", "torch", "gymnasium", "numpy", "date"):
+        assert record[key], key
+    assert record["nproc"] >= 1
+
+
+def test_code_version_excludes_what_runs_write(tmp_path: Path) -> None:
+    def git(*args: str) -> str:
+        done = subprocess.run(["git", *args], cwd=tmp_path, check=True, capture_output=True)
+        return done.stdout.decode().strip()
+
+    assert prov.code_version(str(tmp_path)) == "unknown"
+    git("init", "-q")
+    (tmp_path / "code.py").write_text("x = 1\n")
+    results = tmp_path / "benchmarks" / "results"
+    results.mkdir(parents=True)
+    (results / "REPORT.md").write_text("a")
+    git("add", ".")
+    git("-c", "user.email=t@t", "-c", "user.name=t", "commit", "-q", "-m", "c")
+    head = git("rev-parse", "HEAD")
+    (results / "REPORT.md").write_text("b")
+    assert prov.code_version(str(tmp_path)) == head
+    (tmp_path / "code.py").write_text("x = 2\n")
+    assert prov.code_version(str(tmp_path)) == head + "+dirty"
+
+
+def test_relative_command_keeps_flags_and_outside_paths() -> None:
+    inside = os.path.join(REPO_ROOT, "benchmarks", "runs", "x")
+    line = prov.relative_command([sys.executable, "-m", "m", f"--output-dir={inside}", "/tmp/y"])
+    assert line == "python -m m --output-dir=benchmarks/runs/x /tmp/y"
