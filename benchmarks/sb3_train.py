@@ -1,13 +1,18 @@
-"""Train CBDDQN (``--cbd``) or Stable-Baselines3's DQN (``--no-cbd``) and log like the scripts.
+"""Train CBDDQN (``--cbd``) or Stable-Baselines3's DQN (``--no-cbd``), or SB3's PPO (``--algo
+ppo --no-cbd``), and log like the scripts.
 
-Both variants use rl-baselines3-zoo's tuned CartPole-v1 DQN hyperparameters (the defaults
-below); CBD adds only its own knobs. The run writes ``<output-dir>/<run-name>/metrics.jsonl``
-(``step`` plus ``charts/episodic_return``, ``charts/episodic_length``, ``charts/SPS`` or
+Both DQN variants use rl-baselines3-zoo's tuned CartPole-v1 DQN hyperparameters (the defaults
+below); CBD adds only its own knobs. PPO takes the ``--ppo-*`` flags (the defaults are the
+paper's Table 4 PPO column) and ``--learning-rate``, ``--gamma`` and ``--num-envs``.
+
+The run writes ``<output-dir>/<run-name>/metrics.jsonl`` (``step`` plus
+``charts/episodic_return``, ``charts/episodic_length``, ``charts/SPS`` or
 ``eval/episodic_return``; the last eval has ``"final": true``), ``config.json``, TensorBoard
 events and, at the very end, a ``DONE`` marker, so the benchmark harness can run it.
 
 Example:
     python benchmarks/sb3_train.py --env-id CartPole-v1 --total-timesteps 50000 --seed 100 --cbd
+    python benchmarks/sb3_train.py --algo ppo --no-cbd --num-envs 10 --learning-rate 2.5e-4
 """
 
 from __future__ import annotations
@@ -17,19 +22,19 @@ import os
 import sys
 import time
 from dataclasses import asdict, dataclass
-from typing import Any
+from typing import Any, Literal
 
 import gymnasium as gym
 import numpy as np
 import torch
 import tyro
-from stable_baselines3 import DQN
+from stable_baselines3 import DQN, PPO
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.logger import configure
-from stable_baselines3.common.vec_env import VecEnv
+from stable_baselines3.common.vec_env import VecEnv, VecNormalize, sync_envs_normalization
 from torch.utils.tensorboard import SummaryWriter
 
 from cbd_wrappers.sb3 import CBDDQN
@@ -39,6 +44,8 @@ from cbd_wrappers.sb3 import CBDDQN
 class Args:
     exp_name: str = "sb3_dqn"
     """the name of this experiment"""
+    algo: Literal["dqn", "ppo"] = "dqn"
+    """DQN (CBDDQN with --cbd) or PPO (--no-cbd only)"""
     env_id: str = "CartPole-v1"
     """the id of the environment"""
     total_timesteps: int = 50_000
@@ -93,6 +100,28 @@ class Args:
     """the ending epsilon for exploration"""
     net_arch: tuple[int, ...] = (256, 256)
     """hidden layer sizes of the Q-network"""
+
+    # PPO (--algo ppo): the paper's Table 4 PPO column
+    ppo_n_steps: int = 128
+    """steps per env per rollout (the horizon)"""
+    ppo_n_epochs: int = 4
+    """epochs over each rollout"""
+    ppo_n_minibatches: int = 4
+    """minibatches per epoch (batch size = num-envs x n-steps / n-minibatches)"""
+    ppo_clip_range: float = 0.2
+    """the surrogate's clip range"""
+    ppo_gae_lambda: float = 0.95
+    """GAE's lambda"""
+    ppo_vf_coef: float = 0.25
+    """the value loss coefficient"""
+    ppo_ent_coef: float = 0.0
+    """the entropy coefficient"""
+    ppo_max_grad_norm: float = 0.5
+    """gradient-norm clip"""
+    ppo_normalize: bool = True
+    """normalise observations and rewards (VecNormalize, both clipped at 5)"""
+    ppo_net_arch: tuple[int, ...] = (256, 256)
+    """hidden sizes of the actor and of the critic (separate networks, leaky ReLU)"""
 
     # CBD
     cbd: bool = True
@@ -159,6 +188,9 @@ class MetricsCallback(BaseCallback):
 
     def evaluate(self, final: bool = False) -> float:
         t0 = time.perf_counter()
+        # The eval env normalises observations with the training statistics (a no-op without
+        # VecNormalize); its Monitor sits below and records the raw returns.
+        sync_envs_normalization(self.model.get_env(), self.eval_env)
         returns, _ = evaluate_policy(
             self.model,
             self.eval_env,
@@ -196,7 +228,33 @@ class MetricsCallback(BaseCallback):
         self.metrics.close()
 
 
-def build_model(args: Args, env: VecEnv, device: str) -> DQN:
+def build_ppo(args: Args, env: VecEnv, device: str) -> PPO:
+    """SB3's PPO with the ``--ppo-*`` settings (separate actor and critic MLPs)."""
+    arch = list(args.ppo_net_arch)
+    return PPO(
+        "MlpPolicy",
+        env,
+        learning_rate=args.learning_rate,
+        n_steps=args.ppo_n_steps,
+        batch_size=args.num_envs * args.ppo_n_steps // args.ppo_n_minibatches,
+        n_epochs=args.ppo_n_epochs,
+        gamma=args.gamma,
+        gae_lambda=args.ppo_gae_lambda,
+        clip_range=args.ppo_clip_range,
+        ent_coef=args.ppo_ent_coef,
+        vf_coef=args.ppo_vf_coef,
+        max_grad_norm=args.ppo_max_grad_norm,
+        normalize_advantage=True,
+        policy_kwargs={"net_arch": {"pi": arch, "vf": arch}, "activation_fn": torch.nn.LeakyReLU},
+        seed=args.seed,
+        device=device,
+        verbose=0,
+    )
+
+
+def build_model(args: Args, env: VecEnv, device: str) -> DQN | PPO:
+    if args.algo == "ppo":
+        return build_ppo(args, env, device)
     dqn_kwargs: dict[str, Any] = dict(
         learning_rate=args.learning_rate,
         buffer_size=args.buffer_size,
@@ -238,12 +296,54 @@ def save_model_files(model: BaseAlgorithm, run_dir: str) -> None:
     torch.save(model.policy.state_dict(), os.path.join(run_dir, "model.pt"))
     if isinstance(model, CBDDQN):
         model.belief_store.save(os.path.join(run_dir, "beliefs.npz"))
+    env = model.get_env()
+    if isinstance(env, VecNormalize):  # its own save() pickles; the statistics as npz instead
+        rms = env.obs_rms
+        np.savez(
+            os.path.join(run_dir, "vecnormalize.npz"), mean=rms.mean, var=rms.var, count=rms.count
+        )
+
+
+def check_args(args: Args) -> None:
+    """Reject settings this runner cannot run, before anything is written."""
+    if args.threads < 0:
+        raise ValueError(f"--threads must be >= 0, got {args.threads}")
+    if args.algo == "ppo":
+        if args.cbd:
+            raise ValueError("--algo ppo runs SB3's PPO only: pass --no-cbd")
+        counts = (args.num_envs, args.ppo_n_steps, args.ppo_n_epochs, args.ppo_n_minibatches)
+        if min(counts) < 1:
+            raise ValueError("--num-envs, --ppo-n-steps, --ppo-n-epochs, --ppo-n-minibatches >= 1")
+        if (args.num_envs * args.ppo_n_steps) % args.ppo_n_minibatches:
+            raise ValueError("--num-envs x --ppo-n-steps must divide by --ppo-n-minibatches")
+
+
+def normalization(args: Args) -> dict[str, Any] | None:
+    """VecNormalize's settings for PPO with ``--ppo-normalize`` (both clipped at 5), else None."""
+    if args.algo == "ppo" and args.ppo_normalize:
+        return {"clip_obs": 5.0, "clip_reward": 5.0, "gamma": args.gamma}
+    return None
+
+
+def make_eval_env(args: Args, video_dir: str | None = None) -> VecEnv:
+    """One env on its own seeds (it never shares episodes with training); for a normalised PPO
+    it reads the training statistics (synced before each evaluation) and leaves rewards raw."""
+    env = make_env(args.env_id, args.seed + 10_000, 1, video_dir=video_dir)
+    norm = normalization(args)
+    if norm is None:
+        return env
+    return VecNormalize(env, training=False, norm_reward=False, **norm)
+
+
+def make_train_env(args: Args) -> VecEnv:
+    env = make_env(args.env_id, args.seed, args.num_envs)
+    norm = normalization(args)
+    return env if norm is None else VecNormalize(env, **norm)
 
 
 def main(args: Args) -> dict[str, Any]:
-    if args.threads < 0:
-        raise ValueError(f"--threads must be >= 0, got {args.threads}")
-    variant = "cbddqn" if args.cbd else "dqn"
+    check_args(args)
+    variant = "ppo" if args.algo == "ppo" else "cbddqn" if args.cbd else "dqn"
     run_name = args.run_name or (
         f"{args.env_id}__{args.exp_name}__{variant}__{args.seed}__{int(time.time())}"
     )
@@ -268,9 +368,8 @@ def main(args: Args) -> dict[str, Any]:
         # slow each other many times over, one thread each does not (docs/speed.md).
         torch.set_num_threads(args.threads)
     device = "cuda" if args.cuda and torch.cuda.is_available() else "cpu"
-    env = make_env(args.env_id, args.seed, args.num_envs)
-    # Evaluation gets its own seeds, so it never shares episodes with training.
-    eval_env = make_env(args.env_id, args.seed + 10_000, 1)
+    env = make_train_env(args)
+    eval_env = make_eval_env(args)
     model = build_model(args, env, device)
     # SB3's own keys (train/loss, cbd/*, rollout/*) go to TensorBoard beside ours.
     model.set_logger(configure(os.path.join(run_dir, "sb3"), ["tensorboard"]))
@@ -281,9 +380,7 @@ def main(args: Args) -> dict[str, Any]:
 
     if args.capture_video:
         eval_env.close()
-        callback.eval_env = make_env(
-            args.env_id, args.seed + 10_000, 1, video_dir=os.path.join(run_dir, "videos")
-        )
+        callback.eval_env = make_eval_env(args, video_dir=os.path.join(run_dir, "videos"))
     final = callback.evaluate(final=True)
     sps = callback.sps()
     callback.close()
