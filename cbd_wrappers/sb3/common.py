@@ -3,6 +3,15 @@
 The store is built from the algorithm's (single-env) spaces and fed with the (observation,
 executed action) pairs that the algorithm collects. Observations reach the store un-normalised
 (``VecNormalize`` is undone), so categories do not drift with the normaliser's statistics.
+``Dict`` observations (``"MultiInputPolicy"``) reach it as SB3 keeps them, a dict of (B, ...)
+arrays, which is the store's batched layout for a ``Dict`` space (see
+:mod:`cbd_wrappers.features`): each key is reshaped to its subspace's shape (SB3 keeps a
+``Discrete`` key as (B, 1)) and the store flattens the batch, or hands it to a custom featuriser.
+
+Threads: ``threads`` (default 1) is torch's intra-op thread count while :meth:`CBDMixin.learn`
+runs (set at its start, restored when it returns or raises; ``None`` leaves torch alone). torch's
+OpenMP workers spin while they wait, so two learners with two threads each on two cores slowed
+each other about 49x; one thread keeps an MLP-sized learner at speed beside another process.
 
 Persistence: SB3's archive is written as usual (the store is excluded from SB3's pickled data),
 then the store is added to the same zip as one more member, ``cbd_beliefs.npz``, written by
@@ -13,6 +22,7 @@ members it does not know, so the archive stays a valid SB3 file.
 from __future__ import annotations
 
 import io
+import numbers
 import os
 import pathlib
 import tempfile
@@ -36,6 +46,15 @@ FLUSH_EVERY = 256
 _RESERVED_STORE_KWARGS = ("observation_space", "action_space", "n_categories", "decay", "seed")
 
 PathLike = str | pathlib.Path | io.BufferedIOBase
+
+
+def _check_threads(threads: Any) -> int | None:
+    """``threads``: ``None`` or an integer >= 1 (torch's intra-op threads during ``learn``)."""
+    if threads is None:
+        return None
+    if isinstance(threads, bool) or not isinstance(threads, numbers.Integral) or threads < 1:
+        raise ValueError(f"threads must be None or an integer >= 1, got {threads!r}")
+    return int(threads)
 
 
 def _check_unit(name: str, value: float, *, open_low: bool = False) -> float:
@@ -94,6 +113,8 @@ class CBDMixin:
     beta_schedule: str
     belief_forgetting: float
     store_kwargs: dict[str, Any]
+    # Archives saved before the argument existed load with the default.
+    threads: int | None = 1
 
     # These come from the SB3 algorithm the mixin is combined with.
     observation_space: spaces.Space[Any]
@@ -113,7 +134,9 @@ class CBDMixin:
         beta_schedule: str,
         belief_forgetting: float,
         store_kwargs: dict[str, Any] | None,
+        threads: int | None = 1,
     ) -> None:
+        self.threads = _check_threads(threads)
         if int(n_categories) != n_categories or int(n_categories) < 1:
             raise ValueError(f"n_categories must be a positive integer, got {n_categories}")
         self.n_categories = int(n_categories)
@@ -177,35 +200,53 @@ class CBDMixin:
         return self.beta_schedule_fn(progress)
 
     # ------------------------------------------------------------------ observations
-    def _cbd_raw_obs(self, obs: Any) -> np.ndarray:
+    def _cbd_raw_obs(self, obs: Any) -> Any:
+        """A batch as the network sees it -> the un-normalised batch in the store's layout."""
         if isinstance(obs, dict):
-            raise TypeError("CBD algorithms do not support Dict observations")
-        x = obs.detach().cpu().numpy() if isinstance(obs, th.Tensor) else np.asarray(obs)
+            x: Any = {key: _to_numpy(value) for key, value in obs.items()}
+        else:
+            x = _to_numpy(obs)
         if self._vec_normalize_env is not None:
             x = self._vec_normalize_env.unnormalize_obs(x)
-        shape = self.observation_space.shape
-        if shape is not None:
-            # SB3 keeps Discrete observations as (B, 1); the store wants the space's own shape.
-            x = x.reshape(len(x), *shape)
-        return x
+        return self._cbd_shaped(x)
+
+    def _cbd_shaped(self, obs: Any) -> Any:
+        """Each array reshaped to its space's shape: SB3 keeps a Discrete observation (or Dict
+        key) as (B, 1), the store wants the space's own shape."""
+        space = self.observation_space
+        if isinstance(space, spaces.Dict) and isinstance(obs, dict):
+            # A key the space lacks is passed on as it is: the store names it.
+            shapes = {key: sub.shape for key, sub in space.spaces.items()}
+            return {key: _reshaped(np.asarray(v), shapes.get(key)) for key, v in obs.items()}
+        return _reshaped(np.asarray(obs), space.shape)
 
     # ------------------------------------------------------------------ feeding the store
     def _cbd_queue(self, obs: Any, actions: Any) -> None:
         """Queue un-normalised observations with the actions executed in them."""
-        obs = np.asarray(obs)
-        shape = self.observation_space.shape
-        if shape is not None:
-            obs = obs.reshape(len(obs), *shape)
-        self._cbd_pending.append((np.array(obs), np.array(actions)))
-        self._cbd_pending_count += len(obs)
+        obs = self._cbd_shaped(obs)
+        if isinstance(obs, dict):
+            copied: Any = {key: np.array(value) for key, value in obs.items()}
+            n = len(next(iter(copied.values())))
+        else:
+            copied = np.array(obs)
+            n = len(copied)
+        self._cbd_pending.append((copied, np.array(actions)))
+        self._cbd_pending_count += n
 
     def _cbd_flush(self) -> None:
         """Credit every queued (observation, executed action) pair to the store."""
         if not self._cbd_pending:
             return
-        obs = np.concatenate([o for o, _ in self._cbd_pending], axis=0)
+        first = self._cbd_pending[0][0]
+        if isinstance(first, dict):
+            obs: Any = {
+                key: np.concatenate([o[key] for o, _ in self._cbd_pending], axis=0) for key in first
+            }
+        else:
+            obs = np.concatenate([o for o, _ in self._cbd_pending], axis=0)
         act = np.concatenate([a for _, a in self._cbd_pending], axis=0)
-        self._cbd_pending, self._cbd_pending_count = [], 0
+        self._cbd_pending = []
+        self._cbd_pending_count = 0
         self.belief_store.observe(obs, act)
 
     # ------------------------------------------------------------------ logging
@@ -220,11 +261,20 @@ class CBDMixin:
 
     # ------------------------------------------------------------------ learn / save / load
     def learn(self, *args: Any, **kwargs: Any) -> Any:
+        """SB3's ``learn`` with torch on ``threads`` intra-op threads (restored afterwards)."""
+        previous = th.get_num_threads()
+        threads = self.threads
+        if threads is not None and threads != previous:
+            th.set_num_threads(threads)
         try:
             return super().learn(*args, **kwargs)  # type: ignore[misc]
         finally:
-            # Pairs collected since the last flush are not lost when training stops.
-            self._cbd_flush()
+            try:
+                # Pairs collected since the last flush are not lost when training stops.
+                self._cbd_flush()
+            finally:
+                if threads is not None and th.get_num_threads() != previous:
+                    th.set_num_threads(previous)
 
     def save(
         self,
@@ -303,6 +353,14 @@ class CBDMixin:
                 raise ValueError(f"{BELIEFS_MEMBER} in {path!r}: {exc}") from exc
         model._cbd_attach()
         return model
+
+
+def _to_numpy(x: Any) -> np.ndarray:
+    return x.detach().cpu().numpy() if isinstance(x, th.Tensor) else np.asarray(x)
+
+
+def _reshaped(x: np.ndarray, shape: tuple[int, ...] | None) -> np.ndarray:
+    return x if shape is None else x.reshape(len(x), *shape)
 
 
 def _read_member(path: PathLike, member: str) -> bytes | None:

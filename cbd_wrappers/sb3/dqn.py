@@ -18,7 +18,7 @@ import numpy as np
 import torch as th
 from stable_baselines3 import DQN
 from stable_baselines3.common.policies import BasePolicy
-from stable_baselines3.dqn.policies import CnnPolicy, DQNPolicy, MlpPolicy
+from stable_baselines3.dqn.policies import CnnPolicy, DQNPolicy, MlpPolicy, MultiInputPolicy
 from torch.nn import functional as F
 
 from cbd_wrappers.preference import discrete_preference
@@ -43,6 +43,14 @@ class CBDDQN(CBDOffPolicyMixin, DQN):
     :param belief_forgetting: per-pair forgetting factor of the action counts, in (0, 1].
     :param store_kwargs: other :class:`~cbd_wrappers.BeliefStore` arguments (``warmup``,
         ``refit_every``, ``alpha0``, ``featurizer``...).
+    :param threads: torch's intra-op threads while ``learn`` runs (default 1; set at its start,
+        restored when it returns or raises; ``None`` leaves torch alone). torch's OpenMP workers
+        spin while they wait: two 2-thread learners on 2 cores slowed each other about 49x, and
+        one thread keeps an MLP-sized learner at speed beside another process. The store's own
+        BLAS threads are ``store_kwargs["threads"]``.
+
+    ``"MultiInputPolicy"`` takes ``Dict`` observations; the store categorises SB3's dict
+    batches (see :mod:`cbd_wrappers.sb3.common`).
 
     Example:
         >>> from cbd_wrappers.sb3 import CBDDQN
@@ -55,6 +63,7 @@ class CBDDQN(CBDOffPolicyMixin, DQN):
     policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {
         "MlpPolicy": MlpPolicy,
         "CnnPolicy": CnnPolicy,
+        "MultiInputPolicy": MultiInputPolicy,
     }
     policy: DQNPolicy
 
@@ -73,6 +82,7 @@ class CBDDQN(CBDOffPolicyMixin, DQN):
         prior_state: str = "next",
         belief_forgetting: float = 1.0,
         store_kwargs: dict[str, Any] | None = None,
+        threads: int | None = 1,
         **kwargs: Any,
     ) -> None:
         if smoothing not in SMOOTHINGS:
@@ -94,6 +104,7 @@ class CBDDQN(CBDOffPolicyMixin, DQN):
             beta_schedule,
             belief_forgetting,
             store_kwargs,
+            threads,
         )
         super().__init__(policy, env, **kwargs)
 

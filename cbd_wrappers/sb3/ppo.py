@@ -34,11 +34,11 @@ import numpy as np
 import torch as th
 from gymnasium import spaces
 from stable_baselines3 import PPO
-from stable_baselines3.common.buffers import RolloutBuffer
+from stable_baselines3.common.buffers import DictRolloutBuffer, RolloutBuffer
 from stable_baselines3.common.distributions import CategoricalDistribution, Distribution
 from stable_baselines3.common.policies import ActorCriticPolicy, BasePolicy
-from stable_baselines3.common.torch_layers import NatureCNN
-from stable_baselines3.common.type_aliases import PyTorchObs, RolloutBufferSamples
+from stable_baselines3.common.torch_layers import CombinedExtractor, NatureCNN
+from stable_baselines3.common.type_aliases import PyTorchObs
 from stable_baselines3.common.vec_env import VecNormalize
 from torch.distributions import Categorical
 
@@ -143,20 +143,30 @@ class CBDActorCriticPolicy(ActorCriticPolicy):
             return super().get_distribution(obs)
 
 
-class CBDRolloutBuffer(RolloutBuffer):
-    """SB3's rollout buffer that also keeps, per step, the prior P_k the step acted with.
+class CBDPriorColumn:
+    """What CBDPPO's rollout buffers add to SB3's: per step, the prior P_k the step acted with.
 
     CBDPPO stages each acting call's prior with :meth:`stage_prior`, and ``add`` stores it beside
     the step. At train time :meth:`prior_of` hands the policy the stored priors of the minibatch
-    being scored, so b_θ(a|s) uses the same P_k as the stored log b_old.
+    being scored, so b_θ(a|s) uses the same P_k as the stored log b_old. Mixed in before SB3's
+    :class:`RolloutBuffer` (:class:`CBDRolloutBuffer`) or :class:`DictRolloutBuffer`
+    (:class:`CBDDictRolloutBuffer`).
     """
 
+    action_space: spaces.Space[Any]
+    buffer_size: int
+    n_envs: int
+    pos: int
+    generator_ready: bool
+    swap_and_flatten: Callable[[np.ndarray], np.ndarray]
+    to_torch: Callable[..., th.Tensor]
+
     def reset(self) -> None:
-        super().reset()
+        super().reset()  # type: ignore[misc]
         n_actions = int(self.action_space.n)  # type: ignore[attr-defined]
         self.priors = np.zeros((self.buffer_size, self.n_envs, n_actions), dtype=np.float32)
         self._staged: np.ndarray | None = None
-        self._sampled: tuple[th.Tensor, th.Tensor] | None = None
+        self._sampled: tuple[Any, th.Tensor] | None = None  # (observations, priors)
 
     def stage_prior(self, prior: th.Tensor | None) -> None:
         """The (n_envs, A) prior of the step that the next ``add`` stores (None: β = 0)."""
@@ -166,18 +176,16 @@ class CBDRolloutBuffer(RolloutBuffer):
         if self._staged is not None:
             self.priors[self.pos] = self._staged
             self._staged = None
-        super().add(*args, **kwargs)
+        super().add(*args, **kwargs)  # type: ignore[misc]
 
-    def get(self, batch_size: int | None = None) -> Generator[RolloutBufferSamples, None, None]:
+    def get(self, batch_size: int | None = None) -> Generator[Any, None, None]:
         if not self.generator_ready:
             # Flattened like SB3 flattens its own arrays, so a minibatch's indices fit both.
             self.priors = self.swap_and_flatten(self.priors)
-        yield from super().get(batch_size)
+        yield from super().get(batch_size)  # type: ignore[misc]
 
-    def _get_samples(
-        self, batch_inds: np.ndarray, env: VecNormalize | None = None
-    ) -> RolloutBufferSamples:
-        samples = super()._get_samples(batch_inds, env)
+    def _get_samples(self, batch_inds: np.ndarray, env: VecNormalize | None = None) -> Any:
+        samples = super()._get_samples(batch_inds, env)  # type: ignore[misc]
         self._sampled = (samples.observations, self.to_torch(self.priors[batch_inds]))
         return samples
 
@@ -191,11 +199,27 @@ class CBDRolloutBuffer(RolloutBuffer):
         return self._sampled[1].to(device)
 
 
+class CBDRolloutBuffer(CBDPriorColumn, RolloutBuffer):
+    """SB3's rollout buffer with the prior of every step (:class:`CBDPriorColumn`)."""
+
+
+class CBDDictRolloutBuffer(CBDPriorColumn, DictRolloutBuffer):
+    """SB3's rollout buffer for ``Dict`` observations with the prior of every step."""
+
+
 class CBDActorCriticCnnPolicy(CBDActorCriticPolicy):
     """:class:`CBDActorCriticPolicy` with the NatureCNN features extractor (image observations)."""
 
     def __init__(self, *args: Any, **kwargs: Any) -> None:
         kwargs.setdefault("features_extractor_class", NatureCNN)
+        super().__init__(*args, **kwargs)
+
+
+class CBDMultiInputActorCriticPolicy(CBDActorCriticPolicy):
+    """:class:`CBDActorCriticPolicy` with the CombinedExtractor (``Dict`` observations)."""
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        kwargs.setdefault("features_extractor_class", CombinedExtractor)
         super().__init__(*args, **kwargs)
 
 
@@ -209,6 +233,14 @@ class CBDPPO(CBDMixin, PPO):
     :param beta_schedule: ``linear``, ``cosine``, ``exponential`` or ``constant``.
     :param belief_forgetting: per-pair forgetting factor of the action counts, in (0, 1].
     :param store_kwargs: other :class:`~cbd_wrappers.BeliefStore` arguments.
+    :param threads: torch's intra-op threads while ``learn`` runs (default 1; set at its start,
+        restored when it returns or raises; ``None`` leaves torch alone). torch's OpenMP workers
+        spin while they wait: two 2-thread learners on 2 cores slowed each other about 49x, and
+        one thread keeps an MLP-sized learner at speed beside another process. The store's own
+        BLAS threads are ``store_kwargs["threads"]``.
+
+    ``"MultiInputPolicy"`` (:class:`CBDMultiInputActorCriticPolicy`) takes ``Dict``
+    observations, with a :class:`CBDDictRolloutBuffer`.
 
     Example:
         >>> from cbd_wrappers.sb3 import CBDPPO
@@ -221,6 +253,7 @@ class CBDPPO(CBDMixin, PPO):
     policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {
         "MlpPolicy": CBDActorCriticPolicy,
         "CnnPolicy": CBDActorCriticCnnPolicy,
+        "MultiInputPolicy": CBDMultiInputActorCriticPolicy,
     }
     policy: CBDActorCriticPolicy
 
@@ -236,6 +269,7 @@ class CBDPPO(CBDMixin, PPO):
         beta_schedule: str = "linear",
         belief_forgetting: float = 1.0,
         store_kwargs: dict[str, Any] | None = None,
+        threads: int | None = 1,
         **kwargs: Any,
     ) -> None:
         self._cbd_configure(
@@ -246,6 +280,7 @@ class CBDPPO(CBDMixin, PPO):
             beta_schedule,
             belief_forgetting,
             store_kwargs,
+            threads,
         )
         super().__init__(policy, env, **kwargs)
 
@@ -255,13 +290,18 @@ class CBDPPO(CBDMixin, PPO):
                 f"CBDPPO supports Discrete action spaces only, got {self.action_space}; "
                 "use CBDSAC for Box actions"
             )
+        dict_obs = isinstance(self.observation_space, spaces.Dict)
         buffer_class = self.rollout_buffer_class
-        if buffer_class is None or buffer_class is RolloutBuffer:
+        sb3_default = DictRolloutBuffer if dict_obs else RolloutBuffer
+        if buffer_class is None or buffer_class is sb3_default:
             # SB3's default (also what archives saved before CBDRolloutBuffer existed name).
-            buffer_class = self.rollout_buffer_class = CBDRolloutBuffer
-        if not issubclass(buffer_class, CBDRolloutBuffer):
+            buffer_class = CBDDictRolloutBuffer if dict_obs else CBDRolloutBuffer
+            self.rollout_buffer_class = buffer_class
+        wanted = CBDDictRolloutBuffer if dict_obs else CBDRolloutBuffer
+        if not issubclass(buffer_class, wanted):
             raise TypeError(
-                "CBDPPO needs a CBDRolloutBuffer (or a subclass) as rollout_buffer_class, got "
+                f"CBDPPO needs a {wanted.__name__} (or a subclass) as rollout_buffer_class "
+                f"for {type(self.observation_space).__name__} observations, got "
                 f"{buffer_class.__name__}"
             )
         super()._setup_model()
@@ -278,7 +318,7 @@ class CBDPPO(CBDMixin, PPO):
         self.policy.cbd_beta = self.cbd_beta
 
     def _cbd_acted(
-        self, buffer: CBDRolloutBuffer, actions: th.Tensor, prior: th.Tensor | None
+        self, buffer: CBDPriorColumn, actions: th.Tensor, prior: th.Tensor | None
     ) -> None:
         """One acting step of a rollout: queue (s, a) for the store, stage P_k for the buffer."""
         # ``_last_obs`` is what the policy just acted on, and VecNormalize has not stepped since:
@@ -289,7 +329,7 @@ class CBDPPO(CBDMixin, PPO):
     def collect_rollouts(
         self, env: Any, callback: Any, rollout_buffer: RolloutBuffer, n_rollout_steps: int
     ) -> bool:
-        assert isinstance(rollout_buffer, CBDRolloutBuffer)
+        assert isinstance(rollout_buffer, CBDPriorColumn)
         # The previous rollout's pairs are credited now: the store stays fixed for this rollout.
         self._cbd_flush()
         self.policy.cbd_beta = self.cbd_beta  # β too stays fixed for the rollout and its training
@@ -302,7 +342,7 @@ class CBDPPO(CBDMixin, PPO):
     def train(self) -> None:
         # Each minibatch is scored with the priors its steps acted with, not a fresh lookup.
         buffer = self.rollout_buffer
-        assert isinstance(buffer, CBDRolloutBuffer)
+        assert isinstance(buffer, CBDPriorColumn)
         self.policy.cbd_prior = buffer.prior_of
         try:
             super().train()

@@ -21,7 +21,11 @@ from typing import Any, ClassVar
 import torch as th
 from stable_baselines3 import SAC
 from stable_baselines3.common.policies import BasePolicy
-from stable_baselines3.common.torch_layers import BaseFeaturesExtractor, NatureCNN
+from stable_baselines3.common.torch_layers import (
+    BaseFeaturesExtractor,
+    CombinedExtractor,
+    NatureCNN,
+)
 from stable_baselines3.common.type_aliases import PyTorchObs
 from stable_baselines3.sac.policies import Actor, SACPolicy
 
@@ -80,6 +84,14 @@ class CBDSACCnnPolicy(CBDSACPolicy):
         super().__init__(*args, **kwargs)
 
 
+class CBDSACMultiInputPolicy(CBDSACPolicy):
+    """:class:`CBDSACPolicy` with SAC's CombinedExtractor (``Dict`` observations)."""
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        kwargs.setdefault("features_extractor_class", CombinedExtractor)
+        super().__init__(*args, **kwargs)
+
+
 class CBDSAC(CBDOffPolicyMixin, SAC):
     """Cognitive Belief-Driven SAC. Takes every :class:`~stable_baselines3.SAC` argument, plus:
 
@@ -90,9 +102,15 @@ class CBDSAC(CBDOffPolicyMixin, SAC):
     :param beta_schedule: ``linear``, ``cosine``, ``exponential`` or ``constant``.
     :param belief_forgetting: forgetting factor of the Gaussian beliefs, in (0, 1].
     :param store_kwargs: other :class:`~cbd_wrappers.BeliefStore` arguments.
+    :param threads: torch's intra-op threads while ``learn`` runs (default 1; set at its start,
+        restored when it returns or raises; ``None`` leaves torch alone). torch's OpenMP workers
+        spin while they wait: two 2-thread learners on 2 cores slowed each other about 49x, and
+        one thread keeps an MLP-sized learner at speed beside another process. The store's own
+        BLAS threads are ``store_kwargs["threads"]``.
 
     The prior is looked up at the category of the state the actor is evaluated in (s for acting
     and the actor loss, s' for the critic target). gSDE is not supported.
+    ``"MultiInputPolicy"`` (:class:`CBDSACMultiInputPolicy`) takes ``Dict`` observations.
 
     Example:
         >>> from cbd_wrappers.sb3 import CBDSAC
@@ -106,6 +124,7 @@ class CBDSAC(CBDOffPolicyMixin, SAC):
     policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {
         "MlpPolicy": CBDSACPolicy,
         "CnnPolicy": CBDSACCnnPolicy,
+        "MultiInputPolicy": CBDSACMultiInputPolicy,
     }
     policy: CBDSACPolicy
     actor: CBDActor
@@ -122,6 +141,7 @@ class CBDSAC(CBDOffPolicyMixin, SAC):
         beta_schedule: str = "linear",
         belief_forgetting: float = 1.0,
         store_kwargs: dict[str, Any] | None = None,
+        threads: int | None = 1,
         **kwargs: Any,
     ) -> None:
         self._cbd_configure(
@@ -132,6 +152,7 @@ class CBDSAC(CBDOffPolicyMixin, SAC):
             beta_schedule,
             belief_forgetting,
             store_kwargs,
+            threads,
         )
         super().__init__(policy, env, **kwargs)
 
