@@ -437,6 +437,98 @@ SUITES["fair-mujoco"] = Suite(
 )
 
 
+# ---------------------------------------------------------------------------- the replication
+# benchmarks/PROTOCOL.md, amendment "Replication at the paper's settings", fixes these: the
+# paper's Table 4 Q-family settings for every Q variant, its PPO column for SB3's PPO, script
+# defaults for SAC, report seeds 2000-2004, and nothing tuned.
+PAPER_SEEDS = tuple(range(2000, 2005))
+# Table 4, Q-family column, in cbd_dqn.py's flags. "Training Frequency 1": one gradient step of
+# 64 every env step; "Sync Frequency 50": a hard target copy every 50 gradient steps (the script
+# counts its target period in gradient steps, which here are env steps after learning starts);
+# ε 1.0 -> 0.01 over 50k of the 500k steps.
+PAPER_Q_ARGS = (
+    "--learning-rate",
+    "0.00025",
+    "--buffer-size",
+    "500000",
+    "--batch-size",
+    "64",
+    "--start-e",
+    "1.0",
+    "--end-e",
+    "0.01",
+    "--exploration-fraction",
+    "0.1",
+    "--target-network-frequency",
+    "50",
+    "--tau",
+    "1.0",
+    "--train-frequency",
+    "1",
+    "--gradient-steps",
+    "1",
+    "--learning-starts",
+    "1000",
+    "--hidden-sizes",
+    "256",
+    "256",
+    "--gamma",
+    "0.99",
+    "--num-envs",
+    "1",
+)
+# Table 4, PPO column, through benchmarks/sb3_train.py (its --ppo-* defaults are that column).
+PAPER_PPO_ARGS = ("--algo", "ppo", "--no-cbd", "--num-envs", "10", "--learning-rate", "0.00025")
+PAPER_CLASSIC_VARIANTS = (
+    Variant("CBDQ", DQN_SCRIPT, (*PAPER_Q_ARGS, "--cbd", "--n-categories", "16")),
+    Variant("DQN", DQN_SCRIPT, (*PAPER_Q_ARGS, "--no-cbd")),
+    Variant("Double DQN", DQN_SCRIPT, (*PAPER_Q_ARGS, "--no-cbd", "--double")),
+    Variant("Dueling DQN", DQN_SCRIPT, (*PAPER_Q_ARGS, "--no-cbd", "--dueling")),
+    Variant("PPO", SB3_SCRIPT, PAPER_PPO_ARGS),
+    Variant("CBDQ one category", DQN_SCRIPT, (*PAPER_Q_ARGS, "--cbd", "--n-categories", "1")),
+)
+SUITES["paper-classic"] = Suite(
+    name="paper-classic",
+    envs=tuple(
+        EnvSpec(env_id, 500_000, ("--eval-every", "25000"))
+        for env_id in ("CartPole-v1", "Acrobot-v1", "LunarLander-v3")
+    ),
+    variants=PAPER_CLASSIC_VARIANTS,
+    seeds=PAPER_SEEDS,
+    cbd="CBDQ",
+    common_args=("--threads", "1", "--eval-episodes", "10", "--save-model"),  # runs go 2 at once
+    description="The replication at the paper's settings (benchmarks/PROTOCOL.md): CBDQ, DQN, "
+    "Double DQN and Dueling DQN with the paper's Table 4 Q-family settings, SB3's PPO with its "
+    "PPO column, and CBDQ with one category, on classic control at 500k steps (a quarter of the "
+    "paper's 2M); nothing tuned; report seeds 2000-2004.",
+    results_dir="benchmarks/results/paper-classic",
+)
+SUITES["paper-mujoco"] = Suite(
+    name="paper-mujoco",
+    envs=tuple(
+        EnvSpec(env_id, 100_000, ("--eval-every", "10000"))
+        for env_id in (
+            "InvertedPendulum-v5",
+            "InvertedDoublePendulum-v5",
+            "Reacher-v5",
+            "Pusher-v5",
+        )
+    ),
+    variants=(
+        Variant("CBDSAC", SAC_SCRIPT, ("--cbd",)),
+        Variant("SAC", SAC_SCRIPT, ("--no-cbd",)),
+        Variant("CBDSAC one category", SAC_SCRIPT, ("--cbd", "--n-categories", "1")),
+    ),
+    seeds=PAPER_SEEDS,
+    cbd="CBDSAC",
+    common_args=("--threads", "1", "--eval-episodes", "5", "--save-model"),  # runs go 2 at once
+    description="The replication of the paper's Table 1 rows that fit here (benchmarks/"
+    "PROTOCOL.md): CBDSAC, SAC and CBDSAC with one category at the script's defaults (CleanRL's "
+    "SAC; CBDSAC's default β) on four MuJoCo v5 envs at 100k steps; report seeds 2000-2004.",
+    results_dir="benchmarks/results/paper-mujoco",
+)
+
+
 class TunedConfigError(RuntimeError):
     """A fair-trial run whose tuned configuration is missing or did not follow the protocol."""
 
