@@ -13,6 +13,7 @@ import numbers
 import os
 import weakref
 import zipfile
+import zlib
 from collections.abc import Mapping
 from functools import partial
 from typing import Any, BinaryIO
@@ -705,21 +706,34 @@ class BeliefStore:
         """Load a store written by :meth:`save`.
 
         Pass the spaces to check that the file belongs to this env; a mismatch, a corrupt file or
-        a file of another format raises ``ValueError``. A store saved with a custom featuriser
-        needs the same callable again.
+        a file of another format raises ``ValueError``. A file that is not a belief store (empty,
+        not an npz, another program's npz, a ``torch.save`` file, another zip) gets one message
+        that names the file and says what it is instead; nothing is ever unpickled. A store saved
+        with a custom featuriser needs the same callable again.
         """
+        arrays = _read_store_arrays(path)
+        name = _name(path)
         try:
-            with np.load(path, allow_pickle=False) as data:
-                arrays = {k: data[k] for k in data.files}
             meta = json.loads(str(arrays.pop("__meta__")))
-            if meta.get("format") != FORMAT or meta.get("version") not in _READABLE_VERSIONS:
-                raise ValueError(f"not a {FORMAT} file of version {_READABLE_VERSIONS}")
+            if not isinstance(meta, dict) or meta.get("format") != FORMAT:
+                found = meta.get("format") if isinstance(meta, dict) else None
+                raise _NotAStore(
+                    f"{name} is not a cbd-rl belief store file: its header names the format "
+                    f"{found!r}, not {FORMAT!r}"
+                )
+            if meta.get("version") not in _READABLE_VERSIONS:
+                raise _NotAStore(
+                    f"{name} is a cbd-rl belief store file of version {meta.get('version')!r}; "
+                    f"this version of cbd-rl reads versions {_READABLE_VERSIONS}"
+                )
             obs_space = _space_from(meta["observation_space"], arrays, "observation")
             act_space = _space_from(meta["action_space"], arrays, "action")
             config = dict(meta["config"])
-        except (OSError, zipfile.BadZipFile, KeyError, TypeError, ValueError) as exc:
+        except _NotAStore:
+            raise
+        except (KeyError, TypeError, ValueError) as exc:
             # json.JSONDecodeError is a ValueError
-            raise ValueError(f"corrupt or unreadable belief file {_name(path)}: {exc}") from exc
+            raise ValueError(f"corrupt belief store file {name}: {exc}") from exc
         for given, stored, what in (
             (observation_space, obs_space, "observation"),
             (action_space, act_space, "action"),
@@ -769,6 +783,83 @@ class BeliefStore:
         if not self._shuffled:
             return {}
         return {"shuffle_rng": self._shuffle_rng.bit_generator.state}
+
+
+class _NotAStore(ValueError):
+    """A file that is not a belief store this version reads (its message says why)."""
+
+
+_ZIP_MAGIC = (b"PK\x03\x04", b"PK\x05\x06")  # a zip with members; an empty zip
+_NPY_MAGIC = b"\x93NUMPY"
+
+
+def _read_store_arrays(path: str | os.PathLike[str] | BinaryIO) -> dict[str, np.ndarray]:
+    """The arrays of a belief store file, or one ``ValueError`` that names the file and says
+    what it is instead. Object arrays are refused (they would need pickle)."""
+    name = _name(path)
+
+    def foreign(why: str) -> _NotAStore:
+        return _NotAStore(f"{name} is not a cbd-rl belief store file: {why}")
+
+    is_file = hasattr(path, "read")
+    try:
+        if is_file:
+            start = path.tell()  # type: ignore[union-attr]
+            head = path.read(8)  # type: ignore[union-attr]
+            path.seek(start)  # type: ignore[union-attr]
+        else:
+            with open(path, "rb") as fh:  # type: ignore[arg-type]
+                head = fh.read(8)
+    except OSError as exc:
+        raise ValueError(f"cannot read belief store file {name}: {exc}") from exc
+    if not head:
+        raise foreign("the file is empty")
+    if head.startswith(_NPY_MAGIC):
+        raise foreign(
+            "it holds a single numpy array (.npy), not an npz written by BeliefStore.save"
+        )
+    if head.startswith(b"\x80"):
+        raise foreign("it is a pickle (such as an old torch.save file), which is never loaded")
+    if not head.startswith(_ZIP_MAGIC):
+        raise foreign("it is not an npz (zip) archive")
+    try:
+        with zipfile.ZipFile(path) as archive:  # type: ignore[arg-type]
+            members = archive.namelist()
+    except (zipfile.BadZipFile, OSError, EOFError) as exc:
+        raise ValueError(
+            f"{name} is not a cbd-rl belief store file, or it is corrupt or truncated: {exc}"
+        ) from exc
+    finally:
+        if is_file:
+            path.seek(start)  # type: ignore[union-attr]
+    if "__meta__.npy" not in members:
+        shown = ", ".join(members[:6]) + (", ..." if len(members) > 6 else "")
+        if any(m == "data.pkl" or m.endswith("/data.pkl") for m in members):
+            raise foreign("it is a torch.save file (a zip of pickled tensors)")
+        if "policy.pth" in members and "data" in members:
+            raise foreign(
+                "it is a Stable-Baselines3 model archive (a CBD model's beliefs are its member "
+                "cbd_beliefs.npz: load the model with its class's load())"
+            )
+        if members and all(m.endswith(".npy") for m in members):
+            raise foreign(
+                f"it is an npz of another program (no __meta__ header; its arrays: {shown})"
+            )
+        raise foreign(f"it is a zip archive but not an npz (members: {shown or 'none'})")
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            return {key: data[key] for key in data.files}
+    except ValueError as exc:
+        if "pickle" in str(exc):  # numpy's refusal of object arrays
+            raise foreign(
+                "it holds object arrays, which need pickle and are never loaded"
+            ) from None
+        raise ValueError(f"corrupt belief store file {name}: {exc}") from exc
+    except (OSError, EOFError, zipfile.BadZipFile, zlib.error) as exc:
+        raise ValueError(f"corrupt belief store file {name}: {exc}") from exc
+    finally:
+        if is_file:
+            path.seek(start)  # type: ignore[union-attr]
 
 
 def _name(path: Any) -> str:

@@ -99,7 +99,7 @@ class CBDBeliefWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
     * ``step(a)`` credits (previous observation, executed action) to the store, unless the store
       is frozen, under the category that was reported for that observation. Pairs are credited
       in batches of ``flush_every`` (1 credits each at once); call :meth:`flush` before reading
-      counts or saving mid-run (``close``, ``store.freeze()`` and ``store.save()`` flush too). β
+      counts or saving mid-run (``close`` and ``store.freeze()`` flush too). β
       follows ``beta`` (a number in [0, 1], a :class:`Schedule`, or a callable ``step -> β``)
       over the wrapper's learning steps.
     * ``blend_actions=True`` does policy shaping: with probability β the agent's action is

@@ -217,7 +217,7 @@ def test_load_never_unpickles_and_rejects_corrupt_files(tmp_path):
     store.save(good)
     garbage = tmp_path / "garbage.npz"
     garbage.write_bytes(b"not a zip file at all")
-    with pytest.raises(ValueError, match="corrupt"):
+    with pytest.raises(ValueError, match="not a cbd-rl belief store file"):
         BeliefStore.load(garbage)
     truncated = tmp_path / "truncated.npz"
     truncated.write_bytes(good.read_bytes()[:200])
@@ -225,7 +225,7 @@ def test_load_never_unpickles_and_rejects_corrupt_files(tmp_path):
         BeliefStore.load(truncated)
     pickled = tmp_path / "pickled.npz"
     np.savez(pickled, __meta__=np.array([{"format": "x"}], dtype=object))
-    with pytest.raises(ValueError, match="corrupt"):
+    with pytest.raises(ValueError, match="object arrays, which need pickle"):
         BeliefStore.load(pickled)
 
 
@@ -242,7 +242,7 @@ def test_load_rejects_tampered_arrays_and_headers(tmp_path):
     meta = json.loads(str(arrays["__meta__"]))
     meta["format"] = "something-else"
     np.savez(tmp_path / "meta.npz", **dict(arrays, __meta__=np.array(json.dumps(meta))))
-    with pytest.raises(ValueError, match="corrupt"):
+    with pytest.raises(ValueError, match="not a cbd-rl belief store file.*something-else"):
         BeliefStore.load(tmp_path / "meta.npz")
     with zipfile.ZipFile(path) as zf:
         assert all(name.endswith(".npy") for name in zf.namelist())
@@ -299,5 +299,5 @@ def test_save_load_through_file_objects():
     store.save(buffer)
     buffer.seek(0)
     assert state_equal(BeliefStore.load(buffer).state_dict(), store.state_dict())
-    with pytest.raises(ValueError, match="corrupt"):
+    with pytest.raises(ValueError, match="not a cbd-rl belief store file"):
         BeliefStore.load(io.BytesIO(b"garbage"))

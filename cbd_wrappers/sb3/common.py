@@ -337,20 +337,17 @@ class CBDMixin:
             )
             return model
         featurizer = model.store_kwargs.get("featurizer")
-        with tempfile.TemporaryDirectory() as tmp:
-            # BeliefStore.load reads a path (its error messages name it).
-            tmp_file = os.path.join(tmp, BELIEFS_MEMBER)
-            with open(tmp_file, "wb") as fh:
-                fh.write(payload)
-            try:
-                model.belief_store = BeliefStore.load(
-                    tmp_file,
-                    observation_space=model.observation_space,
-                    action_space=model.action_space,
-                    featurizer=featurizer if callable(featurizer) else None,
-                )
-            except ValueError as exc:
-                raise ValueError(f"{BELIEFS_MEMBER} in {path!r}: {exc}") from exc
+        source = io.BytesIO(payload)
+        source.name = BELIEFS_MEMBER  # what BeliefStore.load's messages call it
+        try:
+            model.belief_store = BeliefStore.load(
+                source,
+                observation_space=model.observation_space,
+                action_space=model.action_space,
+                featurizer=featurizer if callable(featurizer) else None,
+            )
+        except ValueError as exc:
+            raise ValueError(f"{path!r}: {exc}") from exc
         model._cbd_attach()
         return model
 

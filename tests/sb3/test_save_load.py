@@ -126,5 +126,5 @@ def test_corrupt_belief_member_raises(tmp_path: Path) -> None:
     with zipfile.ZipFile(tmp_path / "bad.zip", "w") as zf:
         for name, data in members.items():
             zf.writestr(name, data)
-    with pytest.raises(ValueError, match="belief file"):
+    with pytest.raises(ValueError, match="'cbd_beliefs.npz' is not a cbd-rl belief store file"):
         CBDDQN.load(tmp_path / "bad.zip")
