@@ -356,14 +356,29 @@ class BeliefStore:
         so that :meth:`freeze` credits them first. Held by a weak reference."""
         self._feeders.add(feeder)
 
+    def flush(self) -> None:
+        """Credit the pairs still waiting in the batches of attached wrappers now (see
+        :meth:`attach`), e.g. before :meth:`save` or reading counts mid-run.
+
+        Example:
+            >>> import gymnasium as gym
+            >>> from cbd_wrappers import CBDBeliefWrapper
+            >>> env = CBDBeliefWrapper(gym.make("CartPole-v1"), n_categories=2, warmup=8)
+            >>> _ = env.reset(seed=0)
+            >>> _ = env.step(0)
+            >>> env.store.n_observed, (env.store.flush(), env.store.n_observed)[1]
+            (0, 1)
+        """
+        for feeder in list(self._feeders):
+            feeder.flush()
+
     def freeze(self) -> None:
         """Stop learning: ``observe`` becomes a no-op; lookups keep working.
 
         The pairs still waiting in the batches of attached wrappers are credited first: they were
         executed while the store was learning.
         """
-        for feeder in list(self._feeders):
-            feeder.flush()
+        self.flush()
         self.frozen = True
 
     def unfreeze(self) -> None:
@@ -677,7 +692,11 @@ class BeliefStore:
 
     def save(self, path: str | os.PathLike[str] | BinaryIO) -> None:
         """Write everything to one ``.npz`` (arrays + a JSON header) at a path or into a binary
-        file object; no pickle."""
+        file object; no pickle.
+
+        The file holds the pairs credited so far; call :meth:`flush` first to credit those still
+        waiting in attached wrappers' batches (a checkpoint that saves those batches itself does
+        not, or they would count twice on resume)."""
         meta = {
             "format": FORMAT,
             "version": FORMAT_VERSION,
@@ -883,6 +902,12 @@ def _space_meta(space: spaces.Space[Any]) -> dict[str, Any]:
         return {"type": "MultiDiscrete", "shape": list(space.shape), "dtype": str(space.dtype)}
     if isinstance(space, spaces.MultiBinary):
         return {"type": "MultiBinary", "n": np.asarray(space.n).tolist()}
+    # Dict / Tuple: their parts in order (a part's arrays are prefixed by its index).
+    if isinstance(space, spaces.Dict) and all(isinstance(key, str) for key in space.spaces):
+        parts = [_space_meta(sub) for sub in space.spaces.values()]
+        return {"type": "Dict", "keys": list(space.spaces), "spaces": parts}
+    if isinstance(space, spaces.Tuple):
+        return {"type": "Tuple", "spaces": [_space_meta(sub) for sub in space.spaces]}
     return {"type": type(space).__name__}
 
 
@@ -891,12 +916,29 @@ def _space_arrays(space: spaces.Space[Any]) -> dict[str, np.ndarray]:
         return {"low": space.low, "high": space.high}
     if isinstance(space, spaces.MultiDiscrete):
         return {"nvec": space.nvec, "start": space.start}
+    if isinstance(space, spaces.Dict | spaces.Tuple):
+        parts = space.spaces.values() if isinstance(space, spaces.Dict) else space.spaces
+        return {
+            f"{i}.{key}": value
+            for i, sub in enumerate(parts)
+            for key, value in _space_arrays(sub).items()
+        }
     return {}
 
 
 def _space_from(meta: dict[str, Any], arrays: dict[str, np.ndarray], name: str) -> Any:
+    return _space_at(meta, arrays, f"space.{name}.")
+
+
+def _space_at(meta: dict[str, Any], arrays: dict[str, np.ndarray], prefix: str) -> Any:
     kind = meta["type"]
-    prefix = f"space.{name}."
+    if kind in ("Dict", "Tuple") and "spaces" in meta:
+        parts = [_space_at(m, arrays, f"{prefix}{i}.") for i, m in enumerate(meta["spaces"])]
+        if any(part is None for part in parts):
+            return None
+        if kind == "Dict":
+            return spaces.Dict(dict(zip(meta["keys"], parts, strict=True)))
+        return spaces.Tuple(parts)
     if kind == "Box":
         low, high = arrays[prefix + "low"], arrays[prefix + "high"]
         return spaces.Box(low=low, high=high, shape=tuple(meta["shape"]), dtype=meta["dtype"])

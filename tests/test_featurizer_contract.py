@@ -297,15 +297,21 @@ def test_report_false_needs_array_observations() -> None:
         CBDBeliefWrapper(StructuredEnv(DICT), report=False, **STORE)
 
 
-def test_a_dict_store_saves_and_loads() -> None:
-    store = BeliefStore(DICT, spaces.Discrete(2), **STORE)
-    batch = good_dict_batch(20)
+@pytest.mark.parametrize("space", [DICT, TUPLE, NESTED], ids=["dict", "tuple", "nested"])
+def test_a_structured_store_saves_and_loads_with_its_space(space: spaces.Space[Any]) -> None:
+    store = BeliefStore(space, spaces.Discrete(2), **STORE)
+    batch = batch_of(space, samples(space, 20))
     store.observe(batch, np.arange(20) % 2)
     buffer = io.BytesIO()
     store.save(buffer)
     buffer.seek(0)
-    loaded = BeliefStore.load(buffer, observation_space=DICT)
+    loaded = BeliefStore.load(buffer)  # the space is rebuilt from the file
+    assert loaded.observation_space == space
     np.testing.assert_array_equal(loaded.categorize(batch), store.categorize(batch))
     np.testing.assert_array_equal(
         loaded.prior(loaded.categorize(batch)), store.prior(store.categorize(batch))
     )
+    buffer.seek(0)
+    other = spaces.Dict({"pos": spaces.Box(-1.0, 1.0, (2,), np.float32)})
+    with pytest.raises(ValueError, match="observation space"):
+        BeliefStore.load(buffer, observation_space=other)
