@@ -223,12 +223,21 @@ def take_rows(space: spaces.Space[Any], batch: Any, rows: np.ndarray) -> Any:
 
 
 def is_flattenable(space: spaces.Space[Any]) -> bool:
-    """Whether ``space`` is a ``Dict`` / ``Tuple`` (nested allowed) of array leaves only, which
-    :class:`FlattenFeaturizer` featurises."""
-    if isinstance(space, spaces.Dict):
-        return all(is_flattenable(sub) or isinstance(sub, ARRAY_SPACES) for sub in space.values())
-    if isinstance(space, spaces.Tuple):
-        return all(is_flattenable(sub) or isinstance(sub, ARRAY_SPACES) for sub in space.spaces)
+    """Whether ``space`` is a non-empty ``Dict`` / ``Tuple`` (nested allowed) of array leaves
+    only, which :class:`FlattenFeaturizer` featurises.
+
+    Example:
+        >>> from gymnasium import spaces
+        >>> is_flattenable(spaces.Tuple((spaces.Box(-1, 1, (2,)), spaces.Discrete(3))))
+        True
+        >>> is_flattenable(spaces.Dict({"name": spaces.Text(5)}))
+        False
+    """
+    if isinstance(space, spaces.Dict | spaces.Tuple):
+        parts = list(space.spaces.values()) if isinstance(space, spaces.Dict) else space.spaces
+        return bool(parts) and all(
+            isinstance(sub, ARRAY_SPACES) or is_flattenable(sub) for sub in parts
+        )
     return False
 
 
