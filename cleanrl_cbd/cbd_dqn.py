@@ -46,13 +46,19 @@ from cbd_wrappers.smoothing import expected_value
 from cleanrl_cbd import common
 from cleanrl_cbd.checkpoint import Checkpointer
 from cleanrl_cbd.common import DiscreteReplayBuffer as ReplayBuffer
-from cleanrl_cbd.common import parse_env_kwargs
 from cleanrl_cbd.flat_params import FlatParameters
+from cleanrl_cbd.utils import cli, models
+from cleanrl_cbd.utils.checks import check_dqn_flags as check_args  # noqa: F401 (tests use it)
+from cleanrl_cbd.utils.checks import validate_dqn as validate
+from cleanrl_cbd.utils.cli import parse_env_kwargs
+from cleanrl_cbd.utils.progress import Progress
 
 
 @dataclass
-class Args(common.RunArgs, common.AblationArgs):
-    """CBDQ's flags, after the run flags of ``common.RunArgs`` (``--seed``, ``--threads``, ...)."""
+class Args(common.AblationArgs, common.RunArgs):
+    """Train CBDQ (Cognitive Belief-Driven Q-learning) on a Gymnasium env with discrete actions,
+    or, with --no-cbd, its DQN baseline on the same code (--double, --dueling). A run writes
+    config.json, metrics.jsonl and TensorBoard logs into --output-dir/<run name>."""
 
     exp_name: str = "cbd_dqn"
     """the name of this experiment (part of the default run name)"""
@@ -61,9 +67,7 @@ class Args(common.RunArgs, common.AblationArgs):
 
     # Algorithm specific arguments
     env_id: str = "CartPole-v1"
-    """the id of the environment"""
-    env_kwargs: str = "{}"
-    """JSON object of keyword arguments for `gym.make` (training, eval and video envs)"""
+    """the id of the environment (Discrete actions; vector, Discrete or image observations)"""
     frame_stack: int = 4
     """frames stacked for image observations (grayscale, 84x84); vector observations ignore it"""
     vector_env: Literal["auto", "sync", "async"] = "auto"
@@ -91,7 +95,7 @@ class Args(common.RunArgs, common.AblationArgs):
     end_e: float = 0.04
     """the ending epsilon for exploration"""
     exploration_fraction: float = 0.16
-    """the fraction of `total-timesteps` it takes from start-e to go end-e"""
+    """the fraction of the run over which epsilon goes from start-e to end-e"""
     learning_starts: int = 1_000
     """environment steps before learning starts"""
     train_frequency: int = 256
@@ -107,7 +111,7 @@ class Args(common.RunArgs, common.AblationArgs):
     dueling: bool = False
     """Dueling architecture: Q = V + A - mean(A)"""
     log_every: int = 100
-    """env steps between `losses/*`, `charts/SPS` and `cbd/*` records (at the next phase)"""
+    """env steps between losses/*, charts/SPS and cbd/* records (at the next training phase)"""
 
     # CBD arguments
     cbd: bool = True
@@ -129,7 +133,7 @@ class Args(common.RunArgs, common.AblationArgs):
     beta_final: float = 0.5
     """β limit β* (> 0: the target backs up a mixed policy, below Q*; Lemma 4.2 needs β → 0)"""
     beta_fraction: float = 0.5
-    """fraction of `total-timesteps` over which β goes from start to final"""
+    """fraction of the run over which β goes from start to final"""
     smoothing: Literal["max", "softmax", "clipped_max", "clipped_softmax", "bayesian"] = "max"
     """smoothing q(a|s') of the Q-values (Table 2); bayesian's q ∝ P_k·exp(Q/τ) uses P_k at β = 0"""
     temperature_start: float = 0.1
@@ -137,7 +141,7 @@ class Args(common.RunArgs, common.AblationArgs):
     temperature_final: float = 0.01
     """temperature limit (small → greedy)"""
     temperature_fraction: float = 0.5
-    """fraction of `total-timesteps` over which the temperature goes from start to final"""
+    """fraction of the run over which the temperature goes from start to final"""
     top_k: int = 2
     """size of the top-k set of clipped_softmax"""
     prior_state: Literal["next", "current"] = "next"
@@ -150,35 +154,6 @@ class Args(common.RunArgs, common.AblationArgs):
     """environment steps between evaluations (0: only at the end)"""
     eval_episodes: int = 10
     """greedy episodes per evaluation, on separate eval envs"""
-    eval_only: bool = False
-    """only evaluate the model given by `--load-model` and exit"""
-    load_model: str | None = None
-    """path of a `model.pt` to evaluate (with `--eval-only`)"""
-
-
-def check_args(args: Args) -> None:
-    """Reject bad settings with a message that names the flag."""
-    common.require_positive(args, "total_timesteps", "num_envs", "buffer_size", "batch_size")
-    common.require_positive(args, "train_frequency", "gradient_steps", "target_network_frequency")
-    common.require_positive(args, "n_categories", "eval_episodes", "top_k", "log_every")
-    common.require_positive(args, "frame_stack")
-    common.require_unit(args, "beta_start", "beta_final", "start_e", "end_e", "tau", "gamma")
-    fractions = ("exploration_fraction", "beta_fraction", "temperature_fraction")
-    common.require_unit(args, *fractions, open_left=True)
-    common.require_non_negative(args, "learning_starts", "eval_every", "threads")
-    if args.smoothing != "max" and not (args.temperature_start > 0 and args.temperature_final > 0):
-        raise ValueError("--temperature-start and --temperature-final must be > 0")
-    if args.smoothing == "clipped_max" and max(args.temperature_start, args.temperature_final) > 1:
-        raise ValueError("clipped_max uses the temperature as τ in [0, 1]")
-    if args.learning_rate <= 0:
-        raise ValueError(f"--learning-rate must be > 0, got {args.learning_rate}")
-    if args.batch_size > args.buffer_size:
-        raise ValueError("--batch-size must not exceed --buffer-size")
-    if args.eval_only and not args.load_model:
-        raise ValueError("--eval-only needs --load-model PATH")
-    if not args.hidden_sizes or min(args.hidden_sizes) < 1:
-        raise ValueError(f"--hidden-sizes must be positive, got {args.hidden_sizes}")
-    parse_env_kwargs(args.env_kwargs)
 
 
 def make_vector_env(
@@ -194,23 +169,7 @@ def make_vector_env(
     fns = [
         common.env_thunk(env_id, seed + i, i, env_kwargs, frame_stack, video_dir) for i in range(n)
     ]
-    envs = common.build_vector_env(fns, env_id, vector_env)
-    act, obs = envs.single_action_space, envs.single_observation_space
-    if not isinstance(act, spaces.Discrete) or not isinstance(obs, spaces.Box | spaces.Discrete):
-        envs.close()
-        raise TypeError(
-            f"cbd_dqn needs a Discrete action space and Box or Discrete observations, "
-            f"{env_id} has {act} and {obs}"
-        )
-    return envs
-
-
-def validate(args: Args) -> None:
-    """The command line's checks before anything is written: flags, env id, spaces, model."""
-    check_args(args)
-    common.check_action_space(args, spaces.Discrete, "cbd_dqn", "cbd_sac_continuous")
-    if args.load_model:
-        common.load_model_file(args.load_model, ["q_network"], "cbd_dqn")
+    return common.build_vector_env(fns, env_id, vector_env)
 
 
 # ALGO LOGIC: initialize agent here:
@@ -288,7 +247,7 @@ def default_run_name(args: Args) -> str:
 @torch.no_grad()  # autograd is on only where a loss is built, in the training phase
 def main(args: Args) -> dict[str, Any]:
     """Train (or, with ``eval_only``, evaluate) and return a summary of the run."""
-    check_args(args)
+    validate(args)
     # TRY NOT TO MODIFY: seeding
     common.seed_everything(args.seed, args.torch_deterministic, args.threads)
     device = common.pick_device(args.cuda)
@@ -296,20 +255,18 @@ def main(args: Args) -> dict[str, Any]:
     rng, eval_seed = np.random.default_rng(args.seed), args.seed + 100_000
     env_kwargs = parse_env_kwargs(args.env_kwargs)
 
-    if args.eval_only:  # on envs with the model's own --env-kwargs (unless given), --frame-stack
-        checkpoint = common.load_model_file(str(args.load_model), ["q_network"], "cbd_dqn")
-        meta = checkpoint.get("meta", {})
+    if args.eval_only:  # the file's env, network, frame stack and --env-kwargs (unless given)
+        model, meta = models.read_for_eval(args, ["q_network"], "cbd_dqn")
         kwargs, stack = env_kwargs or meta.get("env_kwargs", {}), int(meta.get("frame_stack", 4))
         n, vector_env = args.eval_episodes, args.vector_env
         envs = make_vector_env(args.env_id, n, eval_seed, kwargs, stack, vector_env)
         hidden = tuple(int(h) for h in meta.get("hidden_sizes", (64, 64)))
         spaces_ = envs.single_observation_space, int(envs.single_action_space.n)
         q_network = QNetwork(*spaces_, hidden, meta.get("dueling", False))
-        q_network.load_state_dict(checkpoint["q_network"])
+        q_network.load_state_dict(model["q_network"])
         returns = evaluate(q_network.to(device), envs, eval_seed, device)
         envs.close()
-        run_dir = os.path.join(args.output_dir, args.run_name or default_run_name(args))
-        return common.write_eval_only(run_dir, returns)
+        return models.write_eval_only(args, default_run_name(args), returns)
 
     run_dir, logger = common.start_run(args, default_run_name(args))
 
@@ -326,11 +283,9 @@ def main(args: Args) -> dict[str, Any]:
     )  # fmt: skip
     store: BeliefStore | None = None
     if args.cbd:
-        envs = CBDBeliefVectorWrapper(
-            envs, beta=beta_schedule, n_categories=args.n_categories, warmup=args.cbd_warmup,
-            refit_every=args.cbd_refit_every, alpha0=args.cbd_alpha0, decay=args.cbd_decay,
-            featurizer="pixels" if pixels else "auto", seed=args.seed, ablation=args.cbd_ablation,
-            report=args.explore == "belief",  # only belief exploration reads info["cbd"]
+        envs = CBDBeliefVectorWrapper(  # report: only belief exploration reads info["cbd"]
+            envs, beta=beta_schedule, featurizer="pixels" if pixels else "auto", seed=args.seed,
+            report=args.explore == "belief", **cli.store_settings(args),
         )  # fmt: skip
         store = envs.store
     eval_envs = make_vector_env(
@@ -357,7 +312,7 @@ def main(args: Args) -> dict[str, Any]:
     live = dict(q_network=q_network, target_network=target_network, optimizer=optimizer, rb=rb)
     live["rng"], ckpt = rng, Checkpointer(run_dir, args, "cbd_dqn", logger)
     episodes = common.EpisodeLog(logger)
-    progress = common.Progress(args.total_timesteps, args.progress)
+    progress = Progress.of(args, args.total_timesteps, episodes)
     start_time, eval_time = time.time(), 0.0
     global_step, n_gradient_steps, next_train = 0, 0, args.learning_starts
     next_eval = args.eval_every if args.eval_every > 0 else args.total_timesteps + 1
@@ -476,7 +431,7 @@ def main(args: Args) -> dict[str, Any]:
             state |= dict(next_train=next_train, next_eval=next_eval, last_eval=last_eval)
             ckpt.save(global_step, live | state | dict(obs=obs, prior=prior), envs, store)
         postfix = global_step % 500 < args.num_envs  # the bar's text: not every step
-        progress.update(args.num_envs, **(episodes.postfix(last_eval) if postfix else {}))
+        progress.at(global_step, **(episodes.postfix(last_eval) if postfix else {}))
 
     sps = int(global_step / max(time.time() - start_time - eval_time, 1e-9))
     progress.close()
@@ -491,10 +446,14 @@ def main(args: Args) -> dict[str, Any]:
     eval_envs.close()
     logger.close()
     common.finish_run(run_dir, {"eval/episodic_return": last_eval, "charts/SPS": sps}, args.track)
-    print(f"{os.path.basename(run_dir)}: eval/episodic_return={last_eval:.2f} SPS={sps}")
     summary = {"run_dir": run_dir, "eval/episodic_return": last_eval, "charts/SPS": sps}
     return {**summary, "gradient_steps": n_gradient_steps}
 
 
+def run_cli() -> None:
+    """The command line (``cbd-dqn``, ``python -m cleanrl_cbd.cbd_dqn``): bad flags are one line."""
+    cli.run(main, Args, "cbd_dqn", validate)
+
+
 if __name__ == "__main__":
-    common.cli(main, Args, "cbd_dqn", validate)
+    run_cli()

@@ -30,8 +30,6 @@ import time
 from dataclasses import dataclass
 from typing import Any
 
-import ale_py
-import gymnasium as gym
 import numpy as np
 import torch
 import torch.nn as nn
@@ -43,11 +41,17 @@ from cbd_wrappers import BeliefStore, ConstantSchedule, LinearSchedule, reported
 from cbd_wrappers.preference import categorical_entropy, mixture_log_probs, sample_categorical
 from cleanrl_cbd import common
 from cleanrl_cbd.checkpoint import Checkpointer
+from cleanrl_cbd.utils import cli, models
+from cleanrl_cbd.utils.checks import check_ppo_flags as check_args  # noqa: F401 (tests use it)
+from cleanrl_cbd.utils.checks import validate_ppo as validate
+from cleanrl_cbd.utils.progress import Progress
 
 
 @dataclass
-class Args(common.RunArgs):
-    """CBDPPO and PPO on Atari (the run flags first: common.RunArgs, shared by the scripts)."""
+class Args(common.AblationArgs, common.RunArgs):
+    """Train CBDPPO (PPO acting on a mix of its policy and per-category beliefs over actions)
+    on an Atari game, or, with --no-cbd, plain PPO on the same code. A run writes config.json,
+    metrics.jsonl and TensorBoard logs into --output-dir/<run name>."""
 
     exp_name: str = "cbd_ppo_atari"
     """the name of this experiment"""
@@ -101,20 +105,20 @@ class Args(common.RunArgs):
     """use the category beliefs (--no-cbd is PPO: no store, β = 0)"""
     n_categories: int = 16
     """number of conceptual categories (k-means clusters over pixel features)"""
-    warmup: int = 4_096
+    cbd_warmup: int = 4_096
     """observations seen before the first k-means fit (before it every state is category 0)"""
-    refit_every: int = 50_000
+    cbd_refit_every: int = 50_000
     """observations between identity-preserving k-means refits"""
-    alpha0: float = 1.0
+    cbd_alpha0: float = 1.0
     """Dirichlet smoothing of the action frequencies (P_k is never 0)"""
-    decay: float = 1.0
+    cbd_decay: float = 1.0
     """forgetting factor of the action frequencies per observed pair (1 = plain counts)"""
     beta_start: float = 0.0
     """β at step 0"""
     beta_final: float = 0.2
     """β at the end of the ramp (0 = exactly PPO)"""
     beta_fraction: float = 1.0
-    """fraction of total_timesteps over which β rises linearly from beta_start to beta_final"""
+    """fraction of the run over which β rises linearly from --beta-start to --beta-final"""
 
     # Evaluation
     eval_episodes: int = 8
@@ -133,45 +137,6 @@ class Args(common.RunArgs):
     """the mini-batch size (computed in runtime)"""
     num_iterations: int = 0
     """the number of iterations (computed in runtime)"""
-
-
-def check_args(args: Args) -> None:
-    """Fill in the derived sizes; raise ``ValueError`` with a clear message on bad input."""
-    if not args.env_id.startswith("ALE/"):
-        raise ValueError(f"--env-id must be an Atari id (ALE/<Game>-v5), got {args.env_id!r}")
-    gym.register_envs(ale_py)
-    common.check_env_id(args.env_id)
-    common.require_positive(args, "num_envs", "num_steps", "num_minibatches", "update_epochs")
-    common.require_positive(args, "n_categories", "eval_max_steps")
-    common.require_non_negative(args, "eval_episodes", "eval_every")
-    common.require_unit(args, "beta_start", "beta_final", "gamma", "gae_lambda", "eval_epsilon")
-    common.require_unit(args, "beta_fraction", open_left=True)
-    if args.max_episode_steps is not None:
-        common.require_positive(args, "max_episode_steps")
-    args.batch_size = int(args.num_envs * args.num_steps)
-    if args.batch_size % args.num_minibatches:
-        raise ValueError(
-            f"--num-envs * --num-steps ({args.batch_size}) must be divisible by "
-            f"--num-minibatches ({args.num_minibatches})"
-        )
-    args.minibatch_size = args.batch_size // args.num_minibatches
-    args.num_iterations = args.total_timesteps // args.batch_size
-    if args.num_iterations < 1:
-        raise ValueError(
-            f"--total-timesteps ({args.total_timesteps}) must be at least one batch "
-            f"(num_envs * num_steps = {args.batch_size})"
-        )
-
-
-def make_vector_env(
-    args: Args, n: int, video_dir: str | None = None, max_steps: int | None = None
-) -> VectorEnv:
-    """``n`` games (the first recorded into ``video_dir``), statistics on the raw score."""
-    videos = [video_dir] + [None] * (n - 1)
-    fns = [lambda v=v: common.make_atari_env(args.env_id, v, max_steps) for v in videos]
-    mode = gym.vector.AutoresetMode.SAME_STEP  # the truncation bootstrap needs final_obs
-    vector_cls = gym.vector.AsyncVectorEnv if args.async_envs else gym.vector.SyncVectorEnv
-    return gym.wrappers.vector.RecordEpisodeStatistics(vector_cls(fns, autoreset_mode=mode))
 
 
 def layer_init(layer: nn.Module, std: float = np.sqrt(2), bias_const: float = 0.0) -> nn.Module:
@@ -263,13 +228,29 @@ def evaluate(
     return common.first_episode_returns(envs, policy, seed)
 
 
+def eval_only(args: Args) -> dict[str, Any]:
+    """Evaluate --load-model's agent with the beliefs and the final β saved beside it."""
+    model, meta = models.read_for_eval(args, ["agent"], "cbd_ppo_atari")
+    envs = common.atari_vector_env(args, args.eval_episodes, None, args.eval_max_steps)
+    agent = Agent(int(envs.single_action_space.n))
+    agent.load_state_dict(model["agent"])
+    store = models.beliefs_beside(str(args.load_model), envs)
+    beta = float(meta.get("beta", 0.0))
+    scores = evaluate(agent, store, beta, envs, args.seed + 10_000, args.eval_epsilon)
+    envs.close()
+    name = f"{args.env_id.replace('/', '_')}__eval__{args.seed}__{common.run_timestamp()}"
+    return models.write_eval_only(args, name, scores)
+
+
 def main(args: Args) -> dict[str, Any]:
-    """Train; return run_dir, global_step, sps, timings, eval, losses, agent and store."""
-    check_args(args)
+    """Train (or evaluate: ``eval_only``); return the run folder, its numbers, agent and store."""
+    validate(args)
+    if args.eval_only:
+        return eval_only(args)
     variant = "cbdppo" if args.cbd else "ppo"
     device = common.pick_device(args.cuda)
     name = f"{args.env_id.replace('/', '_')}__{variant}__{args.seed}__{common.run_timestamp()}"
-    extra = {"variant": variant, "device": str(device), "ale_py": ale_py.__version__}
+    extra = {"variant": variant, "device": str(device), "ale_py": common.import_ale().__version__}
     run_dir, logger = common.start_run(args, name, extra)
     episodes = common.EpisodeLog(logger)
 
@@ -279,10 +260,10 @@ def main(args: Args) -> dict[str, Any]:
 
     # env setup
     video_dir = f"{run_dir}/videos" if args.capture_video else None
-    envs = make_vector_env(args, args.num_envs, video_dir, args.max_episode_steps)
+    envs = common.atari_vector_env(args, args.num_envs, video_dir, args.max_episode_steps)
     eval_envs = None
     if args.eval_episodes > 0:
-        eval_envs = make_vector_env(args, args.eval_episodes, None, args.eval_max_steps)
+        eval_envs = common.atari_vector_env(args, args.eval_episodes, None, args.eval_max_steps)
     obs_space, act_space = envs.single_observation_space, envs.single_action_space
     n_actions = int(act_space.n)  # every ALE game has a Discrete action space
 
@@ -293,8 +274,7 @@ def main(args: Args) -> dict[str, Any]:
     store: BeliefStore | None = None
     beta_schedule: ConstantSchedule | LinearSchedule = ConstantSchedule(0.0)
     if args.cbd:
-        knobs = ("n_categories", "warmup", "refit_every", "alpha0", "decay", "seed")
-        store = BeliefStore(obs_space, act_space, **{k: getattr(args, k) for k in knobs})
+        store = BeliefStore(obs_space, act_space, seed=args.seed, **cli.store_settings(args))
         duration = max(1.0, args.beta_fraction * args.total_timesteps)
         beta_schedule = LinearSchedule(args.beta_start, args.beta_final, duration=duration)
     # --no-cbd blends a uniform prior at β = 0: the same code path, exactly log π.
@@ -341,7 +321,7 @@ def main(args: Args) -> dict[str, Any]:
         logger.log(step, {"eval/episodic_return": mean, "eval/episodic_return_std": std})
         timer.lap("eval")
 
-    progress = common.Progress(args.num_iterations * args.batch_size)
+    progress = Progress.of(args, args.num_iterations * args.batch_size, episodes)
     start_time = time.perf_counter()
     for iteration in range(first, args.num_iterations + 1):
         # Annealing the rate if instructed to do so.
@@ -473,7 +453,7 @@ def main(args: Args) -> dict[str, Any]:
         lr = optimizer.param_groups[0]["lr"]
         record = {"charts/learning_rate": lr, **last_losses, **cbd_metrics, "charts/SPS": sps}
         logger.log(global_step, record)
-        progress.update(args.batch_size, sps=int(sps), ret=f"{episodes.recent_mean:.1f}")
+        progress.at(global_step, sps=int(sps))
         if ckpt.due(global_step):
             state = dict(iteration=iteration + 1, step=global_step, next_eval=next_eval)
             state |= dict(next_obs=next_obs_np, prev_lives=prev_lives, evals=eval_history)
@@ -484,17 +464,26 @@ def main(args: Args) -> dict[str, Any]:
     logger.log(global_step, timer.record())
 
     if args.save_model:
-        model = {"agent": agent.state_dict(), "optimizer": optimizer.state_dict()}
+        meta = {"env_id": args.env_id, "env_kwargs": cli.parse_env_kwargs(args.env_kwargs)}
+        meta["beta"] = float(beta_schedule(global_step))  # the final evaluation's β
+        model = {"agent": agent.state_dict(), "optimizer": optimizer.state_dict(), "meta": meta}
         common.save_model(run_dir, model, store)
 
     envs.close()
     if eval_envs is not None:
         eval_envs.close()
     logger.close()
-    common.finish_run(run_dir, {"global_step": global_step}, args.track)
+    last_eval = eval_history[-1][1] if eval_history else float("nan")
+    summary = {"global_step": global_step, "charts/SPS": sps, "eval/episodic_return": last_eval}
+    common.finish_run(run_dir, summary, args.track)
     out = {"run_dir": run_dir, "global_step": global_step, "sps": sps, "eval": eval_history}
     return out | {"timings": timer.seconds, "losses": last_losses, "agent": agent, "store": store}
 
 
+def run_cli() -> None:
+    """The command line (``cbd-ppo-atari``, ``python -m cleanrl_cbd.cbd_ppo_atari``)."""
+    cli.run(main, Args, "cbd_ppo_atari", validate)
+
+
 if __name__ == "__main__":
-    common.cli(main, Args, "cbd_ppo_atari", check_args)
+    run_cli()

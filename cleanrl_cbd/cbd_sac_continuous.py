@@ -32,19 +32,25 @@ from cbd_wrappers.preference import gaussian_preference, sample_squashed
 from cleanrl_cbd import common
 from cleanrl_cbd.checkpoint import Checkpointer
 from cleanrl_cbd.common import ContinuousReplayBuffer as ReplayBuffer
+from cleanrl_cbd.utils import cli, models
+from cleanrl_cbd.utils.checks import check_sac_flags as check_args  # noqa: F401 (tests use it)
+from cleanrl_cbd.utils.checks import validate_sac as validate
+from cleanrl_cbd.utils.progress import Progress
 
 
 @dataclass
-class Args(common.RunArgs, common.AblationArgs):
-    """The flags of CBDSAC and SAC, after the run flags of ``common.RunArgs`` (``--seed``,
-    ``--cuda``, ``--threads``, ``--track``, ``--capture-video``, ``--save-model``, ...)."""
+class Args(common.AblationArgs, common.RunArgs):
+    """Train CBDSAC (Soft Actor-Critic whose actor is blended with Gaussian beliefs over the
+    actions taken in each category of states) on a Gymnasium env with continuous actions, or,
+    with --no-cbd, plain SAC on the same code. A run writes config.json, metrics.jsonl and
+    TensorBoard logs into --output-dir/<run name>."""
 
     exp_name: str = "cbd_sac_continuous"
     """the name of this experiment"""
 
     # Algorithm specific arguments
     env_id: str = "Humanoid-v5"
-    """the id of the environment (any Box-action env)"""
+    """the id of the environment (bounded Box actions, vector observations)"""
     total_timesteps: int = 1_000_000
     """total environment steps (summed over the vector envs)"""
     num_envs: int = 1
@@ -86,62 +92,32 @@ class Args(common.RunArgs, common.AblationArgs):
     beta_final: float = 0.2
     """β after the schedule (0 gives exactly SAC)"""
     beta_fraction: float = 0.5
-    """fraction of total_timesteps over which β moves linearly from start to final"""
-    belief_forgetting: float = 0.9999
-    """forgetting factor of the beliefs per observed pair (1: no forgetting)"""
-    belief_warmup: int = 1_000
+    """fraction of the run over which β moves linearly from start to final"""
+    cbd_warmup: int = 1_000
     """observations before the first category fit"""
-    belief_refit_every: int = 10_000
+    cbd_refit_every: int = 10_000
     """observations between category refits"""
-    belief_var_floor: float = 1e-2
+    cbd_decay: float = 0.9999
+    """forgetting factor of the beliefs per observed pair, in (0, 1] (1: no forgetting)"""
+    cbd_prior_var: float = 1.0
+    """prior variance of each belief over pre-tanh actions (Gaussian beliefs have no alpha0)"""
+    cbd_var_floor: float = 1e-2
     """floor on the belief's predictive variance (pre-tanh space)"""
-    belief_flush_every: int = 256
+    cbd_flush_every: int = 256
     """executed pairs are credited to the store in batches of this many (1: every step)"""
     prior_state: Literal["next", "current"] = "next"
     """belief for the critic target's next action: category of s' (next) or of s (current)"""
 
 
-def check_args(args: Args) -> None:
-    common.require_positive(args, "num_envs", "batch_size", "policy_frequency")
-    common.require_positive(args, "target_network_frequency")
-    common.require_non_negative(args, "learning_starts", "eval_episodes", "eval_every")
-    if args.total_timesteps < args.num_envs:
-        raise ValueError("--total-timesteps must be >= --num-envs")
-    if args.buffer_size < args.batch_size:
-        raise ValueError("need --batch-size <= --buffer-size")
-    common.require_unit(args, "beta_start", "beta_final")
-    common.require_unit(args, "beta_fraction", open_left=True)
+def make_env(args: Args, idx: int, video_dir: str) -> Any:
+    """A thunk of env ``idx`` with ``--env-kwargs``; env 0 is recorded with ``--capture-video``."""
+    kwargs = cli.parse_env_kwargs(args.env_kwargs)
 
-
-def check_spaces(envs: gym.vector.VectorEnv, env_id: str) -> None:
-    """SAC needs a Box observation and a bounded Box action space (tanh squashing)."""
-    obs_space, action_space = envs.single_observation_space, envs.single_action_space
-    if not isinstance(action_space, gym.spaces.Box):
-        raise TypeError(
-            f"{env_id} has a {type(action_space).__name__} action space; cbd_sac_continuous.py "
-            "needs a Box (continuous) action space. Use cbd_dqn.py for Discrete actions."
-        )
-    if not (np.isfinite(action_space.low).all() and np.isfinite(action_space.high).all()):
-        raise ValueError(f"{env_id}'s action space {action_space} must be bounded (tanh squashing)")
-    if not isinstance(obs_space, gym.spaces.Box):
-        raise TypeError(
-            f"{env_id} has a {type(obs_space).__name__} observation space; "
-            "cbd_sac_continuous.py needs a Box observation space"
-        )
-
-
-def validate(args: Args) -> None:
-    """The command line's checks before anything is written: flags, env id, spaces."""
-    check_args(args)
-    common.check_action_space(args, gym.spaces.Box, "cbd_sac_continuous", "cbd_dqn")
-
-
-def make_env(env_id: str, idx: int, capture_video: bool, video_dir: str) -> Any:
     def thunk() -> gym.Env:
-        if capture_video and idx == 0:
-            env = gym.make(env_id, render_mode="rgb_array")
+        if args.capture_video and idx == 0:
+            env = gym.make(args.env_id, render_mode="rgb_array", **kwargs)
             return gym.wrappers.RecordVideo(env, video_dir)
-        return gym.make(env_id)
+        return gym.make(args.env_id, **kwargs)
 
     return thunk
 
@@ -232,24 +208,33 @@ def evaluate(
         return common.first_episode_returns(envs, policy, seed)
 
 
-def make_eval_envs(env_id: str, n: int) -> gym.vector.VectorEnv:
-    envs = gym.vector.SyncVectorEnv([lambda: gym.make(env_id)] * n)
+def make_eval_envs(env_id: str, n: int, kwargs: Any = None) -> gym.vector.VectorEnv:
+    envs = gym.vector.SyncVectorEnv([lambda: gym.make(env_id, **(kwargs or {}))] * n)
     return gym.wrappers.vector.RecordEpisodeStatistics(envs)
 
 
+def eval_only(args: Args) -> dict[str, Any]:
+    """Evaluate --load-model's actor with the beliefs and the final β saved beside it."""
+    model, meta = models.read_for_eval(args, ["actor"], "cbd_sac_continuous")
+    kwargs = cli.parse_env_kwargs(args.env_kwargs) or meta.get("env_kwargs", {})
+    envs = make_eval_envs(args.env_id, args.eval_episodes, kwargs)
+    obs_dim = int(np.prod(envs.single_observation_space.shape))
+    actor = Actor(obs_dim, envs.single_action_space)
+    actor.load_state_dict(model["actor"])
+    store = models.beliefs_beside(str(args.load_model), envs)
+    returns = evaluate(actor, store, envs, args.seed + 100_000, float(meta.get("beta", 0.0)))
+    envs.close()
+    name = f"{args.env_id}__eval__{args.seed}__{common.run_timestamp()}"
+    return models.write_eval_only(args, name, returns)
+
+
 def main(args: Args) -> dict[str, Any]:
-    check_args(args)
-    common.check_env_id(args.env_id)
-    if args.capture_video and "DISPLAY" not in os.environ and "MUJOCO_GL" not in os.environ:
-        # Headless MuJoCo renders only through EGL or OSMesa, and it reads this on import.
-        os.environ["MUJOCO_GL"] = "egl"
-    # The eval envs double as the space check, so bad input fails before anything is written.
-    eval_envs = make_eval_envs(args.env_id, max(1, args.eval_episodes))
-    try:
-        check_spaces(eval_envs, args.env_id)
-    except (TypeError, ValueError):
-        eval_envs.close()
-        raise
+    """Train (or, with ``eval_only``, evaluate) and return a summary of the run."""
+    validate(args)
+    if args.eval_only:
+        return eval_only(args)
+    env_kwargs = cli.parse_env_kwargs(args.env_kwargs)
+    eval_envs = make_eval_envs(args.env_id, max(1, args.eval_episodes), env_kwargs)
     variant = "cbdsac" if args.cbd else "sac"
     default_name = f"{args.env_id}__{variant}__{args.seed}__{common.run_timestamp()}"
     run_dir, logger = common.start_run(args, default_name, {"variant": variant})
@@ -261,25 +246,16 @@ def main(args: Args) -> dict[str, Any]:
 
     # env setup: SAME_STEP autoreset gives the true last observation in info["final_obs"]
     video_dir = os.path.join(run_dir, "videos")
-    thunks = [make_env(args.env_id, i, args.capture_video, video_dir) for i in range(args.num_envs)]
+    thunks = [make_env(args, i, video_dir) for i in range(args.num_envs)]
     envs = gym.vector.SyncVectorEnv(thunks, autoreset_mode=gym.vector.AutoresetMode.SAME_STEP)
     envs = gym.wrappers.vector.RecordEpisodeStatistics(envs)
     store: BeliefStore | None = None
     if args.cbd:
-        store = BeliefStore(
-            envs.single_observation_space,
-            envs.single_action_space,
-            n_categories=args.n_categories,
-            warmup=args.belief_warmup,
-            refit_every=args.belief_refit_every,
-            decay=args.belief_forgetting,
-            seed=args.seed,
-            var_floor=args.belief_var_floor,
-            ablation=args.cbd_ablation,
-        )
+        spaces = (envs.single_observation_space, envs.single_action_space)
+        store = BeliefStore(*spaces, seed=args.seed, **cli.store_settings(args))
         # The wrapper credits each executed (obs, action) pair to the store and categorises the
         # new observations; β is applied here in the actor, not by the wrapper.
-        envs = CBDBeliefVectorWrapper(envs, store=store, flush_every=args.belief_flush_every)
+        envs = CBDBeliefVectorWrapper(envs, store=store, flush_every=args.cbd_flush_every)
     action_space, obs_shape = envs.single_action_space, envs.single_observation_space.shape
     obs_dim, act_dim = int(np.prod(obs_shape)), int(np.prod(action_space.shape))
 
@@ -332,7 +308,7 @@ def main(args: Args) -> dict[str, Any]:
     start_time = time.time()
     obs, infos = envs.reset(seed=args.seed)
     num_iterations = args.total_timesteps // args.num_envs
-    progress = common.Progress(num_iterations * args.num_envs)
+    progress = Progress.of(args, num_iterations * args.num_envs, episodes)
     n_updates, global_step, last_eval, last_log, start = 0, 0, 0, -100, 0
     one_thread = common.OneThread()  # for acting: see OneThread
     if args.resume:  # everything above was built as at the start; now the checkpoint's state
@@ -358,7 +334,7 @@ def main(args: Args) -> dict[str, Any]:
         # TRY NOT TO MODIFY: execute the game and log data.
         next_obs, rewards, terminations, truncations, infos = envs.step(actions)
         global_step += args.num_envs
-        progress.update(args.num_envs)
+        progress.at(global_step)
         episodes.record(global_step, infos)
 
         # Truncation is bootstrapped from the true last observation, termination is not.
@@ -443,7 +419,7 @@ def main(args: Args) -> dict[str, Any]:
                     scalars["cbd/prior_entropy"] = float(store.prior_entropy(k_obs).mean())
                     scalars["cbd/categories_used"] = store.categories_used
                 logger.log(global_step, scalars)
-                progress.update(0, SPS=sps, ret=f"{episodes.recent_mean:.1f}", beta=f"{beta:.3f}")
+                progress.at(global_step, SPS=sps, beta=f"{beta:.3f}")
 
         # Evaluations every --eval-every steps; the final one is run after the loop.
         if args.eval_every and global_step - last_eval >= args.eval_every:
@@ -468,24 +444,23 @@ def main(args: Args) -> dict[str, Any]:
         model = {name: net.state_dict() for name, net in nets.items()}
         if args.autotune:
             model["log_alpha"] = {"log_alpha": log_alpha.detach().cpu()}
-        torch.save(model, os.path.join(run_dir, "model.pt"))
-        if store is not None:
-            store.save(os.path.join(run_dir, "beliefs.npz"))
+        model["meta"] = {"env_id": args.env_id, "env_kwargs": env_kwargs, "beta": float(beta)}
+        common.save_model(run_dir, model, store)
 
     envs.close()
     eval_envs.close()
     logger.close()
-    common.finish_run(run_dir, {"global_step": global_step, "charts/SPS": final_sps}, args.track)
-    return {
-        "run_dir": run_dir,
-        "global_step": global_step,
-        "n_updates": n_updates,
-        "sps": final_sps,
-        "eval_returns": eval_returns,
-        "beta": beta,
-        "replay_buffer": rb,
-    }
+    summary = {"global_step": global_step, "charts/SPS": final_sps}
+    summary["eval/episodic_return"] = float(np.mean(eval_returns)) if eval_returns else np.nan
+    common.finish_run(run_dir, summary, args.track)
+    out = {"run_dir": run_dir, "global_step": global_step, "n_updates": n_updates}
+    return out | {"sps": final_sps, "eval_returns": eval_returns, "beta": beta, "replay_buffer": rb}
+
+
+def run_cli() -> None:
+    """The command line (``cbd-sac``, ``python -m cleanrl_cbd.cbd_sac_continuous``)."""
+    cli.run(main, Args, "cbd_sac_continuous", validate)
 
 
 if __name__ == "__main__":
-    common.cli(main, Args, "cbd_sac_continuous", validate)
+    run_cli()

@@ -63,6 +63,8 @@ import gymnasium as gym
 import numpy as np
 import torch
 
+from cleanrl_cbd.utils.renamed import rename_config
+
 FORMAT = "cbd-rl-checkpoint"
 VERSION = 2
 MANIFEST = "checkpoint.json"
@@ -71,7 +73,7 @@ FILES = ("tensors.pt", "arrays.npz", "state.json")
 # Flags that may differ between a run and its resumption: they change nothing that is computed.
 HARMLESS = frozenset(
     {"resume", "progress", "checkpoint_every", "track", "wandb_project_name", "wandb_entity"}
-    | {"output_dir", "run_name"}
+    | {"output_dir", "run_name", "log_progress_every"}
 )
 EXACT_ENV_MODULES = (
     "gymnasium.envs.classic_control",
@@ -427,13 +429,18 @@ def config_of(args: Any) -> dict[str, Any]:
 
 
 def read_manifest(
-    run_dir: str, script: str | None, config: Mapping[str, Any] | None = None
+    run_dir: str,
+    script: str | None,
+    config: Mapping[str, Any] | None = None,
+    defaults: Mapping[str, Any] | None = None,
 ) -> dict[str, Any]:
     """Read and check ``<run_dir>/checkpoint.json`` and the files it names (checksums).
 
     Raises :class:`CheckpointError` (a ``ValueError``) with one line that names the problem:
     no folder, no checkpoint, a corrupt or truncated file, a checksum or version mismatch, a
     checkpoint of another script, or flags that differ from the checkpoint's (``config``).
+    The stored flags are read with today's names (``cleanrl_cbd/utils/renamed.py``); a flag
+    the checkpoint predates matches when ``config`` holds its value in ``defaults``.
     """
     if not os.path.isdir(run_dir):
         raise CheckpointError(f"--resume {run_dir!r}: no such folder")
@@ -471,7 +478,9 @@ def read_manifest(
                 "(SHA-256 mismatch)"
             )
     if config is not None:
-        saved = manifest.get("config", {})
+        saved = rename_config(dict(manifest.get("config", {})), str(manifest.get("script")))
+        for key, value in dict(defaults or {}).items():
+            saved.setdefault(key, value)
         differ = sorted(
             k
             for k in set(saved) | set(config)
@@ -519,6 +528,8 @@ class Checkpointer:
     ) -> None:
         self.run_dir, self.script, self.logger = run_dir, script, logger
         self.config = config_of(args)
+        # a flag that a checkpoint predates matches its default (read_manifest)
+        self.defaults = config_of(type(args)()) if is_dataclass(args) else None
         self.every = int(self.config.get("checkpoint_every", 0) if every is None else every)
         self.seed = int(self.config.get("seed", 0) if seed is None else seed)
         self.next_step = self.every if self.every > 0 else None
@@ -603,7 +614,7 @@ class Checkpointer:
         run's seed and the step (printed and logged), and ``values["__reset__"]`` is what the
         reset returned, ``(obs, info)``.
         """
-        manifest = read_manifest(self.run_dir, self.script, self.config)
+        manifest = read_manifest(self.run_dir, self.script, self.config, self.defaults)
         folder = os.path.join(self.run_dir, FOLDER, manifest["folder"])
         try:
             tensors = torch.load(

@@ -1,11 +1,12 @@
 """What the three scripts share that is not the algorithm, written once (cf. CleanRL's
-``cleanrl_utils``): the run folder, config and metric logging (jsonl, TensorBoard, wandb), the
-progress bar, seeding, ``--env-kwargs``, pixel preprocessing, episode bookkeeping of vector envs,
-``model.pt`` loading and argument checks.
+``cleanrl_utils``): the shared flags, the run folder, config and metric logging (jsonl,
+TensorBoard, wandb), seeding, pixel and Atari preprocessing, episode bookkeeping of vector envs,
+replay buffers and ``model.pt`` saving. The command line itself (parsing, checks, one-line
+errors), progress lines and ``--eval-only``'s model files are in ``cleanrl_cbd/utils``.
 
 Example:
-    >>> parse_env_kwargs('{"continuous": false}')
-    {'continuous': False}
+    >>> RunArgs().threads
+    1
 """
 
 from __future__ import annotations
@@ -13,7 +14,6 @@ from __future__ import annotations
 import json
 import os
 import random
-import sys
 import time
 from collections.abc import Callable, Iterable, Mapping
 from dataclasses import asdict, dataclass, is_dataclass
@@ -25,44 +25,54 @@ import torch
 from gymnasium import spaces
 
 from cbd_wrappers.features import is_image_space
+from cleanrl_cbd.utils.cli import import_package, parse_env_kwargs
+from cleanrl_cbd.utils.progress import summary_line
 
-# ---------------------------------------------------------------- argument checks
+# ---------------------------------------------------------------- the shared flags
 
 
 @dataclass
 class RunArgs:
     """The flags every script shares and that are not the algorithm: seeding, device, logging,
-    output. A script's ``Args`` subclasses it (tyro lists these first)."""
+    output, the env's keyword arguments, checkpoints and evaluation of a saved model. A script's
+    Args subclasses it (tyro lists these first)."""
 
     seed: int = 1
     """seed of the experiment"""
     torch_deterministic: bool = True
-    """if toggled, `torch.backends.cudnn.deterministic=True`"""
+    """if toggled, cuDNN runs deterministically (torch.backends.cudnn.deterministic)"""
     cuda: bool = True
     """if toggled, cuda will be used when available"""
     threads: int = 1
-    """torch intra-op threads (0: torch's default, one per core); one keeps a run at speed when
-    another process shares the cores (docs/speed.md)"""
+    """torch intra-op threads (0: one per core); one keeps a run at speed beside other runs"""
     track: bool = False
-    """if toggled, this experiment will be tracked with Weights and Biases (optional import)"""
+    """if toggled, track the run with Weights and Biases (pip install "cbd-rl[wandb]")"""
     wandb_project_name: str = "cbd-rl"
-    """the wandb's project name"""
+    """the wandb project's name"""
     wandb_entity: str | None = None
-    """the entity (team) of wandb's project"""
+    """the entity (team) of the wandb project"""
     capture_video: bool = False
-    """whether to capture videos of the agent (first env) into `<run>/videos`"""
+    """whether to record videos of the agent (first env) into <run>/videos"""
     save_model: bool = False
-    """whether to save `model.pt` (state_dicts) and `beliefs.npz` into the run folder"""
+    """whether to save model.pt (network weights) and beliefs.npz into the run folder"""
     output_dir: str = "runs"
     """the folder that holds the run folders"""
     run_name: str | None = None
-    """the run folder's name (default: <env>__<variant>__<seed>__<time>)"""
+    """the run folder's name (None: <env>__<variant>__<seed>__<time>)"""
+    env_kwargs: str = "{}"
+    """JSON object of keyword arguments for gym.make (training, evaluation and video envs)"""
     progress: bool = True
-    """show a progress bar (only when stdout is a TTY)"""
+    """show a progress bar on a terminal, or plain progress lines when stdout is not one"""
+    log_progress_every: int = 0
+    """env steps between the plain progress lines (0: every 10% of the run)"""
     checkpoint_every: int = 0
-    """env steps between checkpoints into `<run>/checkpoints` (0: none); see `--resume`"""
+    """env steps between checkpoints into <run>/checkpoints (0: none); see --resume"""
     resume: str | None = None
-    """a run folder to continue from its last checkpoint (pass the flags it was started with)"""
+    """a run folder to continue from its last checkpoint, with the flags it was started with"""
+    eval_only: bool = False
+    """only evaluate the model of --load-model, on the env it was trained on, and exit"""
+    load_model: str | None = None
+    """a model.pt for --eval-only (the beliefs.npz beside it is read too)"""
 
 
 @dataclass
@@ -70,60 +80,7 @@ class AblationArgs:
     """The ablations of the fair trial (benchmarks/PROTOCOL.md), for scripts with a store."""
 
     cbd_ablation: Literal["none", "uniform-prior", "shuffled-categories"] = "none"
-    """ablation of CBD, passed to BeliefStore: uniform-prior hands out uniform priors;
-    shuffled-categories gives each observation a random category (for K = 1, set the number of
-    categories to 1)"""
-
-
-def flag(name: str) -> str:
-    """``batch_size`` -> ``--batch-size``: the name a user typed."""
-    return "--" + name.replace("_", "-")
-
-
-def require_positive(args: Any, *names: str) -> None:
-    """Each named field must be >= 1 (counts, sizes, frequencies)."""
-    for name in names:
-        value = getattr(args, name)
-        if value < 1:
-            raise ValueError(f"{flag(name)} must be >= 1, got {value}")
-
-
-def require_non_negative(args: Any, *names: str) -> None:
-    for name in names:
-        value = getattr(args, name)
-        if value < 0:
-            raise ValueError(f"{flag(name)} must be >= 0, got {value}")
-
-
-def require_unit(args: Any, *names: str, open_left: bool = False) -> None:
-    """Each named field must lie in [0, 1] (or (0, 1] with ``open_left``)."""
-    for name in names:
-        value = getattr(args, name)
-        low_ok = value > 0.0 if open_left else value >= 0.0
-        if not (low_ok and value <= 1.0):
-            interval = "(0, 1]" if open_left else "[0, 1]"
-            raise ValueError(f"{flag(name)} must be in {interval}, got {value}")
-
-
-def parse_env_kwargs(text: str) -> dict[str, Any]:
-    """``--env-kwargs`` (a JSON object) -> keyword arguments for ``gym.make``.
-
-    Example:
-        >>> parse_env_kwargs("{}")
-        {}
-    """
-    try:
-        kwargs = json.loads(text)
-    except json.JSONDecodeError as exc:
-        raise ValueError(
-            f"--env-kwargs must be a JSON object such as '{{\"continuous\": false}}', got "
-            f"{text!r} ({exc})"
-        ) from None
-    if not isinstance(kwargs, dict):
-        raise ValueError(f"--env-kwargs must be a JSON object, got {type(kwargs).__name__}")
-    if "render_mode" in kwargs:
-        raise ValueError("--env-kwargs must not set render_mode (--capture-video sets it)")
-    return kwargs
+    """ablation of CBD: uniform priors, or a random category for each observation"""
 
 
 # ---------------------------------------------------------------- seeding and device
@@ -184,6 +141,13 @@ class OneThread:
 
 def pick_device(cuda: bool) -> torch.device:
     return torch.device("cuda" if cuda and torch.cuda.is_available() else "cpu")
+
+
+def headless_rendering(capture_video: bool) -> None:
+    """Without a display, MuJoCo renders videos only through EGL (or OSMesa), and it reads its
+    back end when it is first imported: call this before any env is made."""
+    if capture_video and "DISPLAY" not in os.environ and "MUJOCO_GL" not in os.environ:
+        os.environ["MUJOCO_GL"] = "egl"
 
 
 # ---------------------------------------------------------------- run folder and logging
@@ -273,7 +237,7 @@ def start_run(
         try:
             import wandb
         except ImportError as exc:
-            raise ImportError("--track needs wandb: pip install wandb") from exc
+            raise ImportError('--track needs wandb: pip install "cbd-rl[wandb]"') from exc
         wandb.init(
             project=args.wandb_project_name,
             entity=args.wandb_entity,
@@ -286,59 +250,19 @@ def start_run(
 
 
 def finish_run(run_dir: str, summary: Mapping[str, Any], track: bool = False) -> None:
-    """Write the ``DONE`` marker (the benchmark runner treats a run as finished only then)."""
+    """Write the ``DONE`` marker (the benchmark runner treats a run as finished only then) and
+    print the run's summary line (``eval/episodic_return`` and ``charts/SPS`` of ``summary``)."""
     with open(os.path.join(run_dir, "DONE"), "w", encoding="utf-8") as fh:
         fh.write(json.dumps(dict(summary)) + "\n")
+    print(summary_line(run_dir, summary), flush=True)
     if track:
         import wandb
 
         wandb.finish()
 
 
-def write_eval_only(run_dir: str, returns: np.ndarray) -> dict[str, Any]:
-    """``--eval-only``'s result: ``<run_dir>/eval.json`` with the mean and every episode's return.
-
-    Example:
-        >>> import tempfile
-        >>> with tempfile.TemporaryDirectory() as d:
-        ...     write_eval_only(d, np.array([1.0, 3.0]))["eval/episodic_return"]
-        eval/episodic_return=2.00 ± 1.00
-        2.0
-    """
-    os.makedirs(run_dir, exist_ok=True)
-    summary = {
-        "eval/episodic_return": float(np.mean(returns)),
-        "returns": np.asarray(returns).tolist(),
-    }
-    with open(os.path.join(run_dir, "eval.json"), "w", encoding="utf-8") as fh:
-        json.dump(summary, fh, indent=2)
-    print(f"eval/episodic_return={np.mean(returns):.2f} ± {np.std(returns):.2f}")
-    return summary
-
-
 def run_timestamp() -> int:
     return int(time.time())
-
-
-class Progress:
-    """A tqdm bar with steps, SPS and the recent return; silent when stdout is not a TTY."""
-
-    def __init__(self, total: int, enabled: bool = True) -> None:
-        self.bar = None
-        if enabled and sys.stdout.isatty():
-            from tqdm import tqdm
-
-            self.bar = tqdm(total=total, unit="step", dynamic_ncols=True)
-
-    def update(self, n: int, **postfix: Any) -> None:
-        if self.bar is not None:
-            self.bar.update(n)
-            if postfix:
-                self.bar.set_postfix(**postfix, refresh=False)
-
-    def close(self) -> None:
-        if self.bar is not None:
-            self.bar.close()
 
 
 class SectionTimer:
@@ -444,14 +368,6 @@ def true_next_obs(next_obs: np.ndarray, info: Mapping[str, Any], dtype: Any = No
 # ---------------------------------------------------------------- envs and pixels
 
 
-def check_env_id(env_id: str) -> None:
-    """An unknown id is a one-line error that names the id, before anything is built."""
-    try:
-        gym.spec(env_id)
-    except gym.error.Error as exc:
-        raise ValueError(f"unknown --env-id {env_id!r}: {exc}") from None
-
-
 def is_pixel_space(space: spaces.Space[Any]) -> bool:
     """Raw image observations: a uint8 Box of shape (H, W) or (H, W, C), both sides >= 8."""
     return is_image_space(space) and len(space.shape or ()) in (2, 3)
@@ -480,11 +396,19 @@ def preprocess_pixels(env: gym.Env, frame_stack: int) -> gym.Env:
     return gym.wrappers.FrameStackObservation(env, frame_stack)
 
 
+def import_ale() -> Any:
+    """``ale_py`` with its ``ALE/<Game>-v5`` ids registered, or a clear ``MissingPackage``."""
+    ale_py = import_package("ale_py", "an Atari env")
+    gym.register_envs(ale_py)
+    return ale_py
+
+
 def make_atari_env(
     env_id: str,
     video_dir: str | None = None,
     max_episode_steps: int | None = None,
     frame_stack: int = 4,
+    env_kwargs: Mapping[str, Any] | None = None,
 ) -> gym.Env:
     """An ALE v5 game with Gymnasium's own ``AtariPreprocessing``: uint8 (4, 84, 84) frames.
 
@@ -492,16 +416,15 @@ def make_atari_env(
     no-ops and resizes to 84×84 grayscale; the game is made with ``frameskip=1`` because v5 ids
     skip 4 frames themselves. Sticky actions stay at the v5 default (0.25). A lost life does
     not end the episode (the caller decides what it means). ``video_dir`` records videos;
-    ``max_episode_steps`` adds a ``TimeLimit`` in agent steps.
+    ``max_episode_steps`` adds a ``TimeLimit`` in agent steps; ``env_kwargs`` go to ``gym.make``.
 
     Example:
         >>> make_atari_env("ALE/Pong-v5").observation_space.shape
         (4, 84, 84)
     """
-    import ale_py  # only the Atari scripts need it
-
-    gym.register_envs(ale_py)
-    env = gym.make(env_id, frameskip=1, render_mode="rgb_array" if video_dir else None)
+    import_ale()
+    render_mode = "rgb_array" if video_dir else None
+    env = gym.make(env_id, frameskip=1, render_mode=render_mode, **dict(env_kwargs or {}))
     if video_dir:
         env = gym.wrappers.RecordVideo(env, video_dir)
     env = gym.wrappers.AtariPreprocessing(env, noop_max=30, frame_skip=4)
@@ -510,28 +433,19 @@ def make_atari_env(
     return gym.wrappers.FrameStackObservation(env, frame_stack)
 
 
-# ---------------------------------------------------------------- saved models
-
-
-def load_model_file(path: str, required: Iterable[str], script: str) -> dict[str, Any]:
-    """Read a ``model.pt`` of ``script`` (tensors and plain data only: no pickle).
-
-    A missing file, a file torch cannot read and a file of another script each raise
-    ``ValueError`` with one line that names the problem.
-    """
-    if not os.path.isfile(path):
-        raise ValueError(f"--load-model {path!r}: no such file")
-    try:
-        checkpoint = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as exc:  # torch raises several types for corrupt or foreign files
-        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
-        raise ValueError(f"--load-model {path!r} is not a {script} model.pt ({first})") from None
-    missing = [key for key in required if not isinstance(checkpoint, dict) or key not in checkpoint]
-    if missing:
-        raise ValueError(
-            f"--load-model {path!r} is not a {script} model.pt (missing {', '.join(missing)})"
-        )
-    return checkpoint
+def atari_vector_env(
+    args: Any, n: int, video_dir: str | None = None, max_steps: int | None = None
+) -> gym.vector.VectorEnv:
+    """``n`` games of ``args.env_id`` with ``--env-kwargs`` (the first recorded into
+    ``video_dir``), Sync or Async (``args.async_envs``), with SAME_STEP autoreset (a truncation
+    bootstrap needs ``final_obs``) and statistics on the raw score."""
+    kwargs = parse_env_kwargs(args.env_kwargs)
+    videos = [video_dir] + [None] * (n - 1)
+    fns = [lambda v=v: make_atari_env(args.env_id, v, max_steps, env_kwargs=kwargs) for v in videos]
+    async_envs = args.async_envs
+    mode = gym.vector.AutoresetMode.SAME_STEP
+    vector_cls = gym.vector.AsyncVectorEnv if async_envs else gym.vector.SyncVectorEnv
+    return gym.wrappers.vector.RecordEpisodeStatistics(vector_cls(fns, autoreset_mode=mode))
 
 
 # ---------------------------------------------------------------- env construction and replay
@@ -722,78 +636,3 @@ class ContinuousReplayBuffer:
         _load_rows(self, state, self.NAMES)
         self.pos, self.size = int(state["pos"]), int(state["size"])
         self.rng.bit_generator.state = state["rng"]
-
-
-# ---------------------------------------------------------------- the command line
-
-
-def check_output_dir(path: str) -> None:
-    """``path`` can be created as a folder (nothing is created): its first existing ancestor
-    must be a writable folder."""
-    parent = os.path.abspath(path)
-    while not os.path.exists(parent):
-        parent = os.path.dirname(parent)
-    if not os.path.isdir(parent):
-        raise ValueError(
-            f"cannot create the run folder under {path!r}: {parent!r} is a file, not a folder "
-            "(choose another --output-dir)"
-        )
-    if not os.access(parent, os.W_OK | os.X_OK):
-        raise ValueError(
-            f"cannot create the run folder under {path!r}: {parent!r} is not writable "
-            "(choose another --output-dir)"
-        )
-
-
-def check_action_space(args: Any, kind: type, script: str, use: str) -> None:
-    """``args.env_id`` is known and its action space is a ``kind`` (one env is made, with
-    ``args.env_kwargs`` where the script has them, and closed); else ``use`` is named.
-
-    Example:
-        >>> from types import SimpleNamespace
-        >>> bad = SimpleNamespace(env_id="Pendulum-v1")
-        >>> check_action_space(bad, spaces.Discrete, "cbd_dqn", "sac")  # doctest: +ELLIPSIS
-        Traceback (most recent call last):
-        ...
-        TypeError: cbd_dqn needs a Discrete action space, Pendulum-v1 has Box: use sac.py
-    """
-    env_id = args.env_id
-    check_env_id(env_id)
-    env = gym.make(env_id, **parse_env_kwargs(getattr(args, "env_kwargs", "{}")))
-    space = env.action_space
-    env.close()
-    if not isinstance(space, kind):
-        raise TypeError(
-            f"{script} needs a {kind.__name__} action space, {env_id} has "
-            f"{type(space).__name__}: use {use}.py"
-        )
-
-
-def cli(main: Callable[[Any], Any], args_cls: type, script: str, validate: Callable) -> Any:
-    """Parse the flags with tyro, check them, run ``main``.
-
-    Bad input (a ``ValueError`` or ``TypeError`` of ``validate``, the output folder, or a
-    ``--resume`` checkpoint that is missing, corrupt, of another script or of other flags) is
-    one line on stderr, ``error: <problem and fix>``, and exit status 2, before anything is
-    written. Errors inside ``main`` are not converted.
-    """
-    import tyro
-
-    from cleanrl_cbd import checkpoint
-
-    args = tyro.cli(args_cls)
-    try:
-        validate(args)
-        if args.resume:
-            checkpoint.read_manifest(args.resume, script, checkpoint.config_of(args))
-            if os.path.exists(os.path.join(args.resume, "DONE")):
-                raise ValueError(f"--resume {args.resume!r} has finished (DONE): nothing to resume")
-        else:
-            check_output_dir(args.output_dir)
-        if args.checkpoint_every < 0:
-            raise ValueError(f"--checkpoint-every must be >= 0, got {args.checkpoint_every}")
-    except (ValueError, TypeError) as exc:
-        message = " ".join(str(exc).split())  # one line, whatever the message held
-        print(f"error: {message}", file=sys.stderr)
-        sys.exit(2)
-    return main(args)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import importlib.util
 import json
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -386,7 +387,11 @@ def test_capture_video(tmp_path: Path) -> None:
     assert list((Path(out["run_dir"]) / "videos").glob("*.mp4"))
 
 
-@pytest.mark.skipif(HAS_MOVIEPY, reason="moviepy is installed")
-def test_capture_video_without_moviepy_is_a_clear_error(tmp_path: Path) -> None:
-    with pytest.raises(gym.error.DependencyNotInstalled, match="moviepy"):
+def test_capture_video_without_moviepy_is_a_clear_error(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Checked before the run folder exists, with the extra that installs it."""
+    monkeypatch.setitem(sys.modules, "moviepy", None)
+    with pytest.raises(ImportError, match=r'--capture-video needs moviepy: .*"cbd-rl\[scripts\]"'):
         cbd_dqn.main(tiny_args(tmp_path, capture_video=True))
+    assert not (tmp_path / "run").exists()

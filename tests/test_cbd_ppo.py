@@ -18,6 +18,7 @@ from cbd_wrappers import BeliefStore
 from cbd_wrappers.preference import mixture_log_probs
 
 ppo = importlib.import_module("cleanrl_cbd.cbd_ppo_atari")
+common = importlib.import_module("cleanrl_cbd.common")
 
 PAPER_GAMES = [
     "AirRaid",
@@ -44,8 +45,8 @@ def tiny_args(tmp_path: Path, name: str, **overrides: Any) -> Any:
         num_minibatches=2,
         update_epochs=2,
         n_categories=4,
-        warmup=16,
-        refit_every=32,
+        cbd_warmup=16,
+        cbd_refit_every=32,
         beta_start=0.3,
         beta_final=0.6,
         eval_episodes=1,
@@ -233,7 +234,7 @@ def test_save_and_load(tmp_path: Path) -> None:
     # The reloaded pair acts exactly as the trained one in an (ε-greedy, seeded) evaluation.
     args = tiny_args(tmp_path, "eval")
     ppo.check_args(args)
-    envs = ppo.make_vector_env(args, 1, max_steps=20)
+    envs = common.atari_vector_env(args, 1, max_steps=20)
     try:
         before = ppo.evaluate(out["agent"], trained, 0.6, envs, seed=7, epsilon=0.05)
         after = ppo.evaluate(agent, store, 0.6, envs, seed=7, epsilon=0.05)
@@ -292,12 +293,12 @@ def test_eval_of_a_never_fire_policy_terminates(tmp_path: Path) -> None:
     args = tiny_args(tmp_path, "eval")
     ppo.check_args(args)
     agent, cap = never_fire_agent(), 4_000  # seeds 3-8 end in 324-859 steps
-    envs = CountSteps(ppo.make_vector_env(args, 1, max_steps=cap))
+    envs = CountSteps(common.atari_vector_env(args, 1, max_steps=cap))
     threads = torch.get_num_threads()
     torch.set_num_threads(1)  # batch-1 convolutions: more threads only contend on 2 cores
     try:
         # ε = 0 (the old protocol) would run to the cap: shown on a short cap to keep this fast.
-        short = CountSteps(ppo.make_vector_env(args, 1, max_steps=200))
+        short = CountSteps(common.atari_vector_env(args, 1, max_steps=200))
         assert ppo.evaluate(agent, None, 0.0, short, seed=3, epsilon=0.0) == [0.0]
         assert short.steps == 200
         short.close()
@@ -336,7 +337,7 @@ def smoke(tmp_path: Path, game: str) -> None:
         num_envs=1,
         num_steps=16,
         total_timesteps=32,
-        warmup=8,
+        cbd_warmup=8,
         eval_max_steps=10,
     )
     out = ppo.main(args)

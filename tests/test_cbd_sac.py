@@ -38,9 +38,9 @@ def tiny_args(tmp_path: Path, **overrides: Any) -> Any:
         batch_size=32,
         buffer_size=1_000,
         n_categories=4,
-        belief_warmup=50,
-        belief_refit_every=100,
-        belief_flush_every=16,
+        cbd_warmup=50,
+        cbd_refit_every=100,
+        cbd_flush_every=16,
         beta_start=0.3,
         beta_final=0.6,
         beta_fraction=0.5,
@@ -205,8 +205,8 @@ def test_beta_final_zero_is_exactly_sac(tmp_path: Path) -> None:
     assert sum("losses/actor_loss" in r for r in a) >= 2
     assert baseline["eval_returns"] == cbd_zero["eval_returns"]
     ma, mb = load_model(baseline["run_dir"]), load_model(cbd_zero["run_dir"])
-    assert ma.keys() == mb.keys()
-    for net in ma:
+    assert ma.keys() == mb.keys() and ma["meta"] == mb["meta"]  # β = 0 in both
+    for net in ma.keys() - {"meta"}:
         for name, tensor in ma[net].items():
             assert torch.equal(tensor, mb[net][name]), (net, name)
     assert not (Path(baseline["run_dir"]) / "beliefs.npz").exists()
@@ -232,7 +232,8 @@ def test_save_and_load_round_trip(tmp_path: Path) -> None:
     evals = [r["step"] for r in read_metrics(str(run_dir)) if "eval/episodic_return" in r]
     assert evals == [100, 200, 300]
     model = torch.load(run_dir / "model.pt", weights_only=True)
-    assert set(model) == {"actor", "qf1", "qf2", "qf1_target", "qf2_target", "log_alpha"}
+    assert set(model) == {"actor", "qf1", "qf2", "qf1_target", "qf2_target", "log_alpha", "meta"}
+    assert model["meta"] == {"env_id": "Hopper-v5", "env_kwargs": {}, "beta": result["beta"]}
     env = gym.make(args.env_id)
     store = BeliefStore.load(run_dir / "beliefs.npz", env.observation_space, env.action_space)
     assert store.n_observed == args.total_timesteps and store.fitted
@@ -270,7 +271,7 @@ def test_two_envs_and_truncation_bootstrap(tmp_path: Path) -> None:
 
 
 def test_tiny_belief_variance_run_stays_finite(tmp_path: Path) -> None:
-    args = tiny_args(tmp_path, belief_var_floor=1e-12, beta_start=1.0, beta_final=1.0)
+    args = tiny_args(tmp_path, cbd_var_floor=1e-12, beta_start=1.0, beta_final=1.0)
     result = sac.main(args)
     _assert_trained(result, args)
 
@@ -321,7 +322,7 @@ def test_cli_flags() -> None:
             "0",
             "--n-categories",
             "8",
-            "--belief-forgetting",
+            "--cbd-decay",
             "0.99",
             "--beta-start",
             "0.1",
@@ -332,7 +333,7 @@ def test_cli_flags() -> None:
         ],
     )
     assert not args.cbd and args.beta_final == 0.0 and args.n_categories == 8
-    assert args.belief_forgetting == 0.99 and args.num_envs == 2
+    assert args.cbd_decay == 0.99 and args.num_envs == 2
     default = tyro.cli(sac.Args, args=[])
     assert default.env_id == "Humanoid-v5" and default.total_timesteps == 1_000_000
     assert default.learning_starts == 5_000 and default.batch_size == 256
@@ -370,7 +371,7 @@ def test_capture_video(tmp_path: Path) -> None:
     cmd = [sys.executable, str(script), "--env-id", "InvertedPendulum-v5", "--capture-video"]
     cmd += ["--total-timesteps", "300", "--learning-starts", "100", "--batch-size", "32"]
     cmd += ["--buffer-size", "1000", "--eval-episodes", "1", "--output-dir", str(tmp_path)]
-    cmd += ["--run-name", "video", "--belief-warmup", "50"]
+    cmd += ["--run-name", "video", "--cbd-warmup", "50"]
     env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "MUJOCO_GL")}
     # The timeout guards against a hang only: on loaded cores the run has taken over 240 s.
     subprocess.run(cmd, check=True, env=env, capture_output=True, timeout=900)

@@ -1,6 +1,7 @@
-"""Checkpoints and --resume: a run killed with SIGKILL and resumed ends bit-identical to one that
-was never interrupted (classic control, MuJoCo), or continues with no step lost or doubled
-(Atari, whose episodes restart); the files are atomic, checksummed and versioned."""
+"""Checkpoints and --resume: a run killed with SIGKILL and resumed with ``--resume RUN_DIR`` alone
+(the flags come from the checkpoint) ends bit-identical to one that was never interrupted
+(classic control, MuJoCo), or continues with no step lost or doubled (Atari, whose episodes
+restart); the files are atomic, checksummed and versioned."""
 
 from __future__ import annotations
 
@@ -68,7 +69,8 @@ def assert_bit_identical(a: dict[str, torch.Tensor], b: dict[str, torch.Tensor])
 
 
 def kill_resume_compare(tmp_path: Path, script: str, flags: list[str]) -> tuple[Path, Path]:
-    """An uninterrupted run and a run killed after a checkpoint, then resumed; both finish."""
+    """An uninterrupted run and a run killed after a checkpoint, then resumed with
+    ``--resume`` alone (its non-default flags come from the checkpoint); both finish."""
     common = [*flags, "--output-dir", str(tmp_path), "--save-model"]
     run_script(script, [*common, "--run-name", "straight"])
     killed = [*common, "--run-name", "killed"]
@@ -76,7 +78,7 @@ def kill_resume_compare(tmp_path: Path, script: str, flags: list[str]) -> tuple[
     resumed = tmp_path / "killed"
     if status != 0:  # the usual case; a run that won the race resumes nothing
         assert not (resumed / "DONE").exists()
-        run_script(script, [*killed, "--resume", str(resumed)])
+        run_script(script, ["--resume", str(resumed)])
     assert (resumed / "DONE").exists()
     return tmp_path / "straight", resumed
 
@@ -98,7 +100,7 @@ def test_cbd_dqn_cartpole_killed_and_resumed_is_bit_identical(tmp_path: Path) ->
 
 
 SAC = ["--env-id", "Hopper-v5", "--total-timesteps", "1200", "--learning-starts", "300"]
-SAC += ["--checkpoint-every", "300", "--belief-warmup", "200", "--belief-refit-every", "400"]
+SAC += ["--checkpoint-every", "300", "--cbd-warmup", "200", "--cbd-refit-every", "400"]
 SAC += ["--batch-size", "32", "--eval-episodes", "1", "--beta-start", "0.2", "--num-envs", "2"]
 
 
@@ -110,7 +112,8 @@ def test_cbd_sac_hopper_killed_and_resumed_is_bit_identical(tmp_path: Path) -> N
 
 PPO = ["--env-id", "ALE/Breakout-v5", "--num-envs", "2", "--num-steps", "32"]
 PPO += ["--total-timesteps", "384", "--checkpoint-every", "64", "--no-anneal-lr"]
-PPO += ["--warmup", "64", "--refit-every", "128", "--eval-episodes", "0", "--num-minibatches", "2"]
+PPO += ["--cbd-warmup", "64", "--cbd-refit-every", "128", "--eval-episodes", "0"]
+PPO += ["--num-minibatches", "2"]
 PPO += ["--beta-start", "0.2", "--beta-final", "0.2"]  # nothing depends on the total budget
 
 
@@ -131,7 +134,7 @@ def test_cbd_ppo_breakout_resumes_with_no_step_lost_or_doubled(tmp_path: Path) -
     short_model = model_tensors(tmp_path / "short" / "model.pt")
     agent = {k[len("agent.") :]: v for k, v in short_model.items() if k.startswith("agent.")}
     assert_bit_identical(saved, agent)
-    run_script("cbd_ppo_atari", [*flags, "--run-name", "killed", "--resume", str(killed)])
+    run_script("cbd_ppo_atari", ["--resume", str(killed)])
     rows = records(killed)
     steps = [r["step"] for r in rows if "losses/value_loss" in r]
     assert steps == list(range(64, 385, 64))  # one update record per iteration, none twice

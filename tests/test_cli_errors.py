@@ -1,8 +1,9 @@
 """The command line refuses bad input in one line: ``error: <problem and fix>`` on stderr, exit
 status 2, and nothing written (no run folder; a resumed folder unchanged).
 
-Most cases run in-process through ``common.cli`` (the scripts' entry point); one per script runs
-as a real subprocess."""
+Most cases run in-process through each script's ``run_cli`` (its console entry point) with its
+``main`` replaced; one per script runs as a real subprocess. tests/test_cli_bad_inputs.py has
+the store's, the spaces' and the run flags' cases."""
 
 from __future__ import annotations
 
@@ -17,14 +18,14 @@ import numpy as np
 import pytest
 import torch
 
-from cleanrl_cbd import cbd_dqn, cbd_ppo_atari, cbd_sac_continuous, common
+from cleanrl_cbd import cbd_dqn, cbd_ppo_atari, cbd_sac_continuous
 from cleanrl_cbd.checkpoint import Checkpointer
 
 ROOT = Path(__file__).resolve().parents[1]
 SCRIPTS = {
-    "cbd_dqn": (cbd_dqn, cbd_dqn.validate),
-    "cbd_sac_continuous": (cbd_sac_continuous, cbd_sac_continuous.validate),
-    "cbd_ppo_atari": (cbd_ppo_atari, cbd_ppo_atari.check_args),
+    "cbd_dqn": cbd_dqn,
+    "cbd_sac_continuous": cbd_sac_continuous,
+    "cbd_ppo_atari": cbd_ppo_atari,
 }
 
 
@@ -44,12 +45,13 @@ def refuse(
 ) -> str:
     """Run ``script``'s entry point with ``flags``: it must exit 2 with one stderr line and write
     nothing under ``out``; returns the line."""
-    module, validate = SCRIPTS[script]
+    module = SCRIPTS[script]
     before = snapshot(out)
     monkeypatch.setattr(sys, "argv", [f"{script}.py", *flags])
     called: list[object] = []
+    monkeypatch.setattr(module, "main", called.append)
     with pytest.raises(SystemExit) as exc:
-        common.cli(called.append, module.Args, script, validate)
+        module.run_cli()
     assert exc.value.code == 2 and not called
     err = capsys.readouterr().err
     assert err.endswith("\n") and err.count("\n") == 1, err
