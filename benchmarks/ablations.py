@@ -20,8 +20,13 @@ Example:
 
 from __future__ import annotations
 
-from benchmarks.stats import MIN_RUNS_FOR_CI
+from typing import TYPE_CHECKING
+
+from benchmarks.stats import HOLM_ALPHA, MIN_RUNS_FOR_CI, format_p
 from benchmarks.suites import Suite
+
+if TYPE_CHECKING:  # significance imports this module
+    from benchmarks.significance import Comparisons
 
 # One ablation's entry: P(improvement) of the CBD variant over it, its CI and (n_cbd, n_ablation).
 Entry = tuple[float, tuple[float, float], tuple[int, int]]
@@ -71,15 +76,50 @@ def _answer(cbd: str, decision: str, entries: dict[str, Entry], min_runs: int) -
     return f"no answer (fewer than {min_runs} runs on a side, or an ablation missing)"
 
 
+def claimed(decision: str, entries: dict[str, Entry]) -> list[str]:
+    """The ablations an answer names as beaten by, or better than, the CBD variant.
+
+    Example:
+        >>> better = (0.9, (0.7, 1.0), (10, 10))
+        >>> tie = (0.5, (0.3, 0.7), (10, 10))
+        >>> claimed("not shown", {"one category": better, "uniform prior": tie})
+        ['one category']
+    """
+    if decision == "matter":
+        return list(entries)
+    if decision == "do not matter":
+        return [name for name, (_, ci, _) in entries.items() if ci[1] < 0.5]
+    if decision == "not shown":
+        return [name for name, (_, ci, _) in entries.items() if ci[0] > 0.5]
+    return []
+
+
+def _holm_note(names: list[str], adjusted: dict[str, float]) -> str:
+    """Whether the tests of the comparisons an answer names survive Holm's correction."""
+    tested = [name for name in names if name in adjusted]
+    weak = [f"{n} (adjusted p {format_p(adjusted[n])})" for n in tested if adjusted[n] > HOLM_ALPHA]
+    if len(weak) == 1:
+        return f"; the test against {weak[0]} does not survive Holm's correction"
+    if weak:
+        return "; the tests against " + " and ".join(weak) + " do not survive Holm's correction"
+    if not tested:
+        return ""
+    subject = "the test survives" if len(tested) == 1 else "the tests survive"
+    return f"; {subject} Holm's correction"
+
+
 def categories_section(
     suite: Suite,
     envs: list[str],
     poi: dict[str, dict[str, dict[str, Entry]]],
     min_runs: int = MIN_RUNS_FOR_CI,
+    holm: Comparisons | None = None,
 ) -> tuple[list[str], dict[str, dict[str, str]]]:
     """The report's markdown section and its decisions ``{env: {"auc": ..., "final": ...}}``;
     ``poi`` is the report's ``{variant: {score: {env: entry}}}``; cells with fewer than
-    ``min_runs`` runs on a side show no CI. No ablations: nothing."""
+    ``min_runs`` runs on a side show no CI. ``holm`` (the report's Mann–Whitney tests) adds to
+    an answer that names an ablation whether that comparison's test survives Holm's
+    correction. No ablations: nothing."""
     names = ablation_names(suite)
     if not names:
         return [], {}
@@ -118,6 +158,20 @@ def categories_section(
                 else:
                     cells.append(f"{p:.2f} [{low:.2f}, {high:.2f}] (n={nx} vs {ny})")
             answer = _answer(cbd, decision, complete, min_runs)
+            if holm is not None:
+                adjusted = {
+                    name: holm[name][key][env].adjusted
+                    for name in names
+                    if env in holm.get(name, {}).get(key, {})
+                }
+                answer += _holm_note(claimed(decision, complete), adjusted)
             lines.append(f"| {env} | {label} | " + " | ".join(cells) + f" | {answer} |")
     lines += ["", f"Cells: P({cbd} > ablation) [95% CI] (n runs of each).", ""]
+    if holm is not None:
+        lines[-1:-1] = [
+            "",
+            "An answer that names an ablation as beaten or as better says whether that "
+            "comparison's Mann–Whitney test survives Holm's correction within its family (the "
+            "ablations on that score; see the tests above).",
+        ]
     return lines, decisions

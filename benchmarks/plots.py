@@ -6,14 +6,12 @@ from __future__ import annotations
 
 import textwrap
 import warnings
-from typing import TYPE_CHECKING
+from typing import Any
 
 import numpy as np
 
+from benchmarks.results_data import RunResult
 from benchmarks.suites import Suite
-
-if TYPE_CHECKING:
-    from benchmarks.report import RunResult
 
 
 def plot_mean_and_band(
@@ -95,22 +93,28 @@ def plot_training_curves(
     )
 
 
-def plot_beliefs(beliefs_path: str, title: str, path: str) -> bool:
-    """Per-category action preferences P_k(a) of a saved store, as a heatmap."""
+def plot_beliefs(summary: dict[str, Any], title: str, path: str) -> bool:
+    """Per-category action preferences P_k(a) as a heatmap, from a store's summary
+    (:func:`benchmarks.results_data.belief_summary`); a Gaussian store draws nothing.
+
+    Example:
+        >>> import os, tempfile
+        >>> summary = {"kind": "frequency", "categories": [
+        ...     {"category": 0, "count": 7, "probs": [0.75, 0.25]},
+        ...     {"category": 2, "count": 3, "probs": [0.5, 0.5]}]}
+        >>> plot_beliefs(summary, "P_k(a)", os.path.join(tempfile.mkdtemp(), "b.png"))
+        True
+        >>> plot_beliefs({"kind": "gaussian", "categories": []}, "P_k(a)", "unused.png")
+        False
+    """
+    used = [c for c in summary.get("categories", []) if c["count"] > 0]
+    if summary.get("kind") != "frequency" or not used:
+        return False
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from cbd_wrappers import BeliefStore
-
-    store = BeliefStore.load(beliefs_path)
-    rows = store.summary()
-    if "probs" not in rows[0]:
-        return False
-    used = [r for r in rows if r["count"] > 0]
-    if not used:
-        return False
     probs = np.array([r["probs"] for r in used])
     fig, ax = plt.subplots(figsize=(max(4.5, 1.5 + 0.8 * probs.shape[1]), 1.2 + 0.3 * len(used)))
     im = ax.imshow(probs, aspect="auto", cmap="viridis", vmin=0.0, vmax=1.0)

@@ -1,12 +1,19 @@
 """Report a benchmark suite: final and area-under-curve eval returns, IQM with stratified-bootstrap
-CIs, probability of improvement, learning curves, belief heatmaps, SPS.
+CIs, probability of improvement with Holm-adjusted Mann–Whitney tests, learning curves, belief
+heatmaps, SPS; from the run folders, or from the data published beside the report.
 
 Two optional sections: early returns and late-stage spread of the training episodes (for suites
 with ``Suite.stability_stats``), and where the time goes (when runs log ``perf/<section>_s``).
 
-It reads ``<runs-dir>/<suite>/<env>/<variant>/seed<k>/metrics.jsonl`` for whatever suite and
-scripts produced them, and writes into ``--out``: ``REPORT.md``, ``runs.csv`` (one row per run),
-``curves_<env>.png`` and ``beliefs_<env>.png``.
+It reads ``<runs-dir>/<suite>/<env>/<variant>/seed<k>/`` (``metrics.jsonl`` and the rest of
+the run folder) for whatever suite and scripts produced them, and writes into ``--out``:
+``REPORT.md``, ``runs.csv`` (one row per run), ``curves_<env>.png`` and ``beliefs_<env>.png``,
+and publishes what it read as ``curves.csv.gz`` and ``manifest.json``
+(``benchmarks/results_data.py``). Where the suite's run folders are absent (a fresh clone), or
+with ``--from-data``, it rebuilds the same report from those two files alone.
+
+Beside each P(improvement), an exact Mann–Whitney U test of the per-seed scores, Holm-adjusted
+within each verdict family (``benchmarks/significance.py``).
 
 Statistics (rliable's definitions, benchmarks/PROTOCOL.md): ``rliable.metrics`` for the IQM and
 the probability of improvement; the 95% CIs are percentile intervals of rliable's stratified
@@ -17,25 +24,42 @@ and the verdict says "better" or "worse" only where the P(improvement) CI exclud
 
 Example:
     python -m benchmarks.report --suite classic --out benchmarks/results/classic
+    python -m benchmarks.report --suite fair-mujoco --from-data \
+        --notes benchmarks/results/fair-mujoco/notes.md
 """
 
 from __future__ import annotations
 
 import argparse
 import csv
-import json
 import math
 import os
 import platform
 import subprocess
-from dataclasses import dataclass, field
+import sys
 from fractions import Fraction
 from typing import Any
 
 import numpy as np
 
+from benchmarks import results_data
 from benchmarks.ablations import categories_section
 from benchmarks.plots import plot_beliefs, plot_curves, plot_training_curves
+
+# The run data's names, where the scripts and tests have always found them.
+from benchmarks.results_data import EVAL_KEY as EVAL_KEY
+from benchmarks.results_data import PERF_PREFIX as PERF_PREFIX
+from benchmarks.results_data import SPS_KEY as SPS_KEY
+from benchmarks.results_data import STAGE_FRACTION as STAGE_FRACTION
+from benchmarks.results_data import TRAIN_KEY as TRAIN_KEY
+from benchmarks.results_data import RunResult as RunResult
+from benchmarks.results_data import collect as collect
+from benchmarks.results_data import load_run as load_run
+from benchmarks.results_data import mean_or_nan as mean_or_nan
+from benchmarks.results_data import read_metrics as read_metrics
+from benchmarks.results_data import read_perf as read_perf
+from benchmarks.results_data import sample_std as sample_std
+from benchmarks.significance import Comparisons, family_tests, groups, holm_markdown
 from benchmarks.stats import (
     DEFAULT_BOOTSTRAP_SEED,
     DEFAULT_REPS,
@@ -48,148 +72,9 @@ from benchmarks.stats import (
 from benchmarks.suites import TUNED_DIR, Suite, get_suite
 from benchmarks.tuned_section import tuned_section
 
-EVAL_KEY = "eval/episodic_return"
-SPS_KEY = "charts/SPS"
-TRAIN_KEY = "charts/episodic_return"
-PERF_PREFIX = "perf/"
-# The early window is the first STAGE_FRACTION of the budget, the late one the last.
-STAGE_FRACTION = 1.0 / 3.0
 # Known timing sections in loop order; others go after them, and "eval" always last.
 PERF_SECTIONS = ("categorize", "act", "env", "observe", "bootstrap", "update")
 EVAL_SECTION = "eval"
-
-
-@dataclass
-class RunResult:
-    """What the report needs from one run's ``metrics.jsonl``."""
-
-    env_id: str
-    variant: str
-    seed: int
-    run_dir: str
-    eval_steps: np.ndarray
-    eval_returns: np.ndarray
-    sps: float
-    done: bool
-    command: list[str] = field(default_factory=list)
-    train_steps: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
-    train_returns: np.ndarray = field(default_factory=lambda: np.zeros(0))
-    perf: dict[str, float] = field(default_factory=dict)
-
-    @property
-    def final(self) -> float:
-        return float(self.eval_returns[-1]) if len(self.eval_returns) else math.nan
-
-    def auc(self, budget: int) -> float:
-        """Mean eval return over training: the trapezoidal area under the eval curve / budget.
-
-        The curve starts at the first evaluation; it is held flat back to step 0.
-        """
-        if not len(self.eval_returns):
-            return math.nan
-        steps = np.concatenate([[0.0], self.eval_steps.astype(float)])
-        returns = np.concatenate([[self.eval_returns[0]], self.eval_returns])
-        area = np.sum(np.diff(steps) * (returns[1:] + returns[:-1]) / 2.0)
-        return float(area / max(steps[-1], 1.0))
-
-    def early_returns(self, budget: int) -> np.ndarray:
-        """Returns of the training episodes that end at or before ``STAGE_FRACTION * budget``."""
-        return self.train_returns[self.train_steps <= STAGE_FRACTION * budget]
-
-    def late_returns(self, budget: int) -> np.ndarray:
-        """Returns of the training episodes that end after ``(1 - STAGE_FRACTION) * budget``."""
-        return self.train_returns[self.train_steps > (1.0 - STAGE_FRACTION) * budget]
-
-    def early_auc(self, budget: int) -> float:
-        """Mean training-episode return in the early window; NaN without episodes there."""
-        return mean_or_nan(self.early_returns(budget))
-
-    def late_mean(self, budget: int) -> float:
-        """Mean training-episode return in the late window; NaN without episodes there."""
-        return mean_or_nan(self.late_returns(budget))
-
-    def late_std(self, budget: int) -> float:
-        """Std (ddof=1) of the training-episode returns in the late window."""
-        return sample_std(self.late_returns(budget))
-
-
-def mean_or_nan(values: np.ndarray) -> float:
-    """The mean, or NaN for no values (rather than numpy's warning)."""
-    return float(np.mean(values)) if len(values) else math.nan
-
-
-def sample_std(values: np.ndarray) -> float:
-    """Std with ddof=1; NaN for fewer than two values, which say nothing about spread."""
-    return float(np.std(values, ddof=1)) if len(values) >= 2 else math.nan
-
-
-def read_perf(records: list[dict[str, Any]]) -> dict[str, float]:
-    """Seconds per section from the last record with ``perf/<section>_s`` keys."""
-    for record in reversed(records):
-        perf = {
-            key[len(PERF_PREFIX) :].removesuffix("_s"): float(value)
-            for key, value in record.items()
-            if key.startswith(PERF_PREFIX)
-        }
-        if perf:
-            return perf
-    return {}
-
-
-def read_metrics(path: str) -> list[dict[str, Any]]:
-    """The JSON records of a ``metrics.jsonl``; a torn last line (a killed run) is ignored."""
-    records = []
-    with open(path, encoding="utf-8") as fh:
-        for line in fh:
-            line = line.strip()
-            if not line:
-                continue
-            try:
-                records.append(json.loads(line))
-            except json.JSONDecodeError:
-                continue
-    return records
-
-
-def load_run(run_dir: str, env_id: str, variant: str, seed: int) -> RunResult | None:
-    path = os.path.join(run_dir, "metrics.jsonl")
-    if not os.path.exists(path):
-        return None
-    records = read_metrics(path)
-    evals = [(r["step"], r[EVAL_KEY]) for r in records if EVAL_KEY in r]
-    episodes = [(r["step"], r[TRAIN_KEY]) for r in records if TRAIN_KEY in r and "step" in r]
-    sps = [r[SPS_KEY] for r in records if SPS_KEY in r]
-    command: list[str] = []
-    cmd_path = os.path.join(run_dir, "command.json")
-    if os.path.exists(cmd_path):
-        with open(cmd_path, encoding="utf-8") as fh:
-            command = list(json.load(fh).get("command", []))
-    return RunResult(
-        env_id=env_id,
-        variant=variant,
-        seed=seed,
-        run_dir=run_dir,
-        eval_steps=np.array([s for s, _ in evals], dtype=np.int64),
-        eval_returns=np.array([v for _, v in evals], dtype=np.float64),
-        sps=float(sps[-1]) if sps else math.nan,
-        done=os.path.exists(os.path.join(run_dir, "DONE")) or any(r.get("final") for r in records),
-        command=command,
-        train_steps=np.array([s for s, _ in episodes], dtype=np.int64),
-        train_returns=np.array([v for _, v in episodes], dtype=np.float64),
-        perf=read_perf(records),
-    )
-
-
-def collect(suite: Suite, runs_dir: str) -> list[RunResult]:
-    """Every finished run of the suite found under ``runs_dir``."""
-    results = []
-    for run in suite.runs():
-        result = load_run(
-            os.path.join(runs_dir, run.rel_dir), run.env.env_id, run.variant.name, run.seed
-        )
-        if result is not None and result.done:
-            results.append(result)
-    return results
 
 
 # ---------------------------------------------------------------------------- statistics
@@ -337,6 +222,7 @@ def normalized(results: list[RunResult], envs: list[str], key: str, budgets) -> 
 
 # ---------------------------------------------------------------------------- report
 def machine_description() -> str:
+    """This machine, as the report names it where the runs record none."""
     model = platform.processor() or "unknown CPU"
     try:
         out = subprocess.run(["lscpu"], capture_output=True, text=True, check=False).stdout
@@ -346,6 +232,31 @@ def machine_description() -> str:
     except OSError:
         pass
     return f"{os.cpu_count()} CPU cores ({model}), CPU-only torch"
+
+
+def machine_line(results: list[RunResult], fallback: str) -> str:
+    """The machines the runs record (their ``provenance.json``), with how many runs ran on
+    each; ``fallback`` (the machine that read the run folders) when any run records none.
+
+    Example:
+        >>> prov = {"nproc": 2, "cpu_model": "AMD EPYC 7B13", "torch": "2.5.1+cpu"}
+        >>> run = RunResult("E", "V", 0, "", np.zeros(0), np.zeros(0), 1.0, True,
+        ...                 record={"provenance": {"source": "provenance.json", **prov}})
+        >>> machine_line([run, run], "unused")
+        'as each run records it: 2 cores (AMD EPYC 7B13), torch 2.5.1+cpu (2 runs)'
+    """
+    machines: dict[str, int] = {}
+    for r in results:
+        prov = r.record.get("provenance") or {}
+        if prov.get("source") != "provenance.json":
+            return fallback
+        name = f"{prov.get('nproc', '?')} cores ({prov.get('cpu_model', 'unknown CPU')}), "
+        name += f"torch {prov.get('torch', '?')}"
+        machines[name] = machines.get(name, 0) + 1
+    if not machines:
+        return fallback
+    listed = [f"{name} ({n} run{'s' if n > 1 else ''})" for name, n in machines.items()]
+    return "as each run records it: " + "; ".join(listed)
 
 
 def fmt(x: float, digits: int = 1) -> str:
@@ -389,7 +300,7 @@ def write_csv(results: list[RunResult], suite: Suite, path: str) -> None:
                 f"{r.auc(budget):.3f}",
                 f"{r.sps:.0f}",
                 len(r.eval_returns),
-                os.path.relpath(r.run_dir),
+                results_data.shown_dir(r.run_dir),
             ]
             if suite.stability_stats:
                 row += [
@@ -402,6 +313,39 @@ def write_csv(results: list[RunResult], suite: Suite, path: str) -> None:
             writer.writerow(row)
 
 
+def gather(
+    suite: Suite, runs_dir: str, out_dir: str, data_dir: str, from_data: bool = False
+) -> tuple[list[RunResult], str, str]:
+    """The runs to report, in the suite's order; the machine line for runs that record none;
+    and where the runs came from (``"runs"`` or ``"data"``).
+
+    With ``from_data``, or when no run folder of the suite is under ``runs_dir``, the runs are
+    the data published in ``data_dir``. Otherwise they are the folders' runs in place of the
+    published ones of the same (env, variant, seed) and beside the others (a suite made on
+    several machines adds its runs as they come), and that union is published into
+    ``out_dir`` (:func:`benchmarks.results_data.publish`)."""
+    manifest: dict[str, Any] | None = None
+    published: list[RunResult] = []
+    if results_data.has_published(data_dir):
+        manifest, published = results_data.read_published(data_dir)
+        if manifest["suite"] != suite.name:
+            raise results_data.PublishedDataError(
+                f"{data_dir} holds the data of suite {manifest['suite']!r}, not {suite.name!r}"
+            )
+    if from_data and manifest is None:
+        raise results_data.PublishedDataError(
+            f"--from-data: no {results_data.MANIFEST} in {data_dir}"
+        )
+    found = [] if from_data else collect(suite, runs_dir, describe=True)
+    if manifest is not None and not found:
+        return results_data.merge(published, [], suite), manifest["report_machine"], "data"
+    results = results_data.merge(published, found, suite)
+    machine = machine_description()
+    if results:
+        results_data.publish(results, suite.name, out_dir, machine)
+    return results, machine, "runs"
+
+
 def build_report(
     suite: Suite,
     runs_dir: str,
@@ -410,11 +354,19 @@ def build_report(
     commands: tuple[str, ...] = (),
     notes: str = "",
     tuned_dir: str = TUNED_DIR,
+    from_data: bool = False,
+    data_dir: str | None = None,
 ) -> dict[str, Any]:
     """Write REPORT.md, runs.csv and the PNGs; return the numbers in a dict. A tuned suite's
-    report lists the configurations in ``tuned_dir`` that its runs used."""
+    report lists the configurations in ``tuned_dir`` that its runs used.
+
+    The runs come from their folders under ``runs_dir``, which also publishes them into
+    ``out_dir`` (``curves.csv.gz``, ``manifest.json``), or, with ``from_data`` or without
+    folders, from the data published in ``data_dir`` (default ``out_dir``); see
+    :func:`gather`. Both give the same report for the same runs."""
     os.makedirs(out_dir, exist_ok=True)
-    results = collect(suite, runs_dir)
+    data_dir = data_dir or out_dir
+    results, machine, source = gather(suite, runs_dir, out_dir, data_dir, from_data)
     budgets = {e.env_id: e.total_timesteps for e in suite.envs}
     envs = [e.env_id for e in suite.envs if any(r.env_id == e.env_id for r in results)]
     write_csv(results, suite, os.path.join(out_dir, "runs.csv"))
@@ -450,6 +402,16 @@ def build_report(
                     )
             poi.setdefault(baseline, {})[key] = per_env
 
+    families = groups(suite)
+    samples = {}
+    for baseline in suite.baselines:
+        for key in ("final", "auc"):
+            for env in poi[baseline][key]:
+                x = score_matrix(results, suite.cbd, [env], key, budgets)
+                y = score_matrix(results, baseline, [env], key, budgets)
+                samples[baseline, key, env] = (x[:, 0], y[:, 0])
+    tests = family_tests(families, samples)
+
     # The baseline the CBD variant differs from only by its CBD flags is the first one. The
     # runner starts a seed's variants side by side, so the CBD and baseline runs of one seed
     # share the machine's load: the median of the per-seed ratios is the robust figure on a
@@ -482,9 +444,11 @@ def build_report(
         cbd_runs = sorted(
             (r for r in results if r.env_id == env and r.variant == suite.cbd), key=lambda r: r.seed
         )
+        # The store's summary comes with the run (its folder's beliefs.npz, or the published
+        # manifest), so both sources draw the same heatmap.
         for r in cbd_runs:
-            beliefs = os.path.join(r.run_dir, "beliefs.npz")
-            if os.path.exists(beliefs):
+            beliefs = r.record.get("beliefs")
+            if beliefs is not None:
                 title = f"{env}, {suite.cbd} seed {r.seed}\nP_k(a) per category, end of training"
                 if plot_beliefs(beliefs, title, os.path.join(out_dir, f"beliefs_{slug}.png")):
                     figures.setdefault(env, []).append(f"beliefs_{slug}.png")
@@ -494,7 +458,7 @@ def build_report(
     if suite.stability_stats:
         stability = stability_stats(results, suite, envs, budgets, reps)
     perf = perf_table(results, suite, envs)
-    categories_lines, categories = categories_section(suite, envs, poi)
+    categories_lines, categories = categories_section(suite, envs, poi, holm=tests)
     tuned_lines = tuned_section(suite, envs, tuned_dir) if suite.tuned else []
 
     lines = _markdown(
@@ -513,6 +477,9 @@ def build_report(
         perf=perf,
         categories_lines=categories_lines,
         tuned_lines=tuned_lines,
+        machine=machine,
+        tests_lines=holm_markdown(suite, envs, families, tests),
+        tests=tests,
     )
     with open(os.path.join(out_dir, "REPORT.md"), "w", encoding="utf-8") as fh:
         fh.write("\n".join(lines) + "\n")
@@ -526,6 +493,8 @@ def build_report(
         "stability": stability,
         "perf": perf,
         "categories": categories,
+        "tests": tests,
+        "source": source,
     }
 
 
@@ -545,6 +514,9 @@ def _markdown(
     perf: dict[str, dict[str, dict[str, Any]]] | None = None,
     categories_lines: list[str] | None = None,
     tuned_lines: list[str] | None = None,
+    machine: str = "",
+    tests_lines: list[str] | None = None,
+    tests: Comparisons | None = None,
 ) -> list[str]:
     seeds = sorted({r.seed for r in results})
     expected = len(suite.runs())
@@ -559,7 +531,7 @@ def _markdown(
         "- Budgets: "
         + ", ".join(f"{e.env_id} {e.total_timesteps:,} steps" for e in suite.envs)
         + ".",
-        f"- Machine: {machine_description()}.",
+        f"- Machine: {machine or machine_description()}.",
         "- Score: `eval/episodic_return`, the mean greedy return over the script's eval episodes "
         "on separate eval envs. *Final* is the last evaluation (at the budget); *AUC* is the "
         "area under the eval curve divided by the budget (the mean return over training).",
@@ -608,6 +580,7 @@ def _markdown(
         "P > 0.5 favours the CBD variant; a CI that contains 0.5 is no evidence either way.",
         "",
     ]
+    lines += tests_lines or []
     if stability is not None:
         lines += _stability_markdown(suite, envs, budgets, stability, reps)
     lines += [
@@ -648,12 +621,16 @@ def _markdown(
                 lines.append(f"![{env} {f}]({f})")
             lines.append("")
     lines += categories_lines or []
-    verdict = _verdict(suite, envs, table, poi)
+    verdict = _verdict(suite, envs, table, poi, tests or {})
     lines += ["## Verdict", ""] + verdict + [""]
     lines += tuned_lines or []
     if notes:
         lines += [notes, ""]
-    lines += ["Raw per-run numbers: [runs.csv](runs.csv)."]
+    lines += [
+        "Raw per-run numbers: [runs.csv](runs.csv). Every evaluation and training-episode "
+        "return: [curves.csv.gz](curves.csv.gz); each run's configuration, command, "
+        "provenance and the SHA-256 of its files: [manifest.json](manifest.json)."
+    ]
     return lines
 
 
@@ -797,8 +774,9 @@ def _iqm_cell(entry: dict[str, Any], key: str) -> str:
     return f"{fmt(entry[key])} [{fmt(lo)}, {fmt(hi)}] (n={entry['n']})"
 
 
-def _verdict(suite: Suite, envs: list[str], table, poi) -> list[str]:
-    """One line per env and other variant, on the final score and the AUC."""
+def _verdict(suite: Suite, envs: list[str], table, poi, tests: Comparisons) -> list[str]:
+    """One line per env and other variant, on the final score and the AUC, each with its
+    Holm-adjusted test where there is one."""
     out = []
     for env in envs:
         cbd = table[env].get(suite.cbd)
@@ -810,8 +788,10 @@ def _verdict(suite: Suite, envs: list[str], table, poi) -> list[str]:
             parts = []
             for key, name in (("final", "final"), ("auc", "AUC")):
                 entry = poi.get(other, {}).get(key, {}).get(env)
+                test = tests.get(other, {}).get(key, {}).get(env)
+                holm = None if test is None else (test.adjusted, test.size)
                 if entry is not None:
-                    parts.append(f"{name}: {poi_words(*entry)}")
+                    parts.append(f"{name}: {poi_words(*entry, holm=holm)}")
             out.append(
                 f"- {env}: {suite.cbd} against {other}: " + "; ".join(parts) + f". Final IQM "
                 f"{fmt(cbd['final'])} vs {fmt(table[env][other]['final'])}; AUC "
@@ -824,7 +804,10 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--suite", required=True)
     parser.add_argument(
-        "--runs-dir", default=None, help="root of the run dirs (default: the suite's runs_dir)"
+        "--runs-dir",
+        default=None,
+        help="root of the run dirs (default: the suite's runs_dir); the runs found there are "
+        "published into --out as curves.csv.gz and manifest.json",
     )
     parser.add_argument("--out", default=None, help="output dir (default: the suite's)")
     parser.add_argument(
@@ -837,6 +820,17 @@ def main(argv: list[str] | None = None) -> int:
         help="a command to quote in the report (repeatable)",
     )
     parser.add_argument("--notes", default="", help="a markdown file appended to the report")
+    parser.add_argument(
+        "--from-data",
+        action="store_true",
+        help="rebuild from the published curves.csv.gz and manifest.json even where run "
+        "folders exist (without run folders the report is rebuilt from them anyway)",
+    )
+    parser.add_argument(
+        "--data",
+        default=None,
+        help="the folder with the published curves.csv.gz and manifest.json (default: --out)",
+    )
     args = parser.parse_args(argv)
     suite = get_suite(args.suite)
     runs_dir = args.runs_dir or suite.runs_dir
@@ -845,8 +839,26 @@ def main(argv: list[str] | None = None) -> int:
     if args.notes:
         with open(args.notes, encoding="utf-8") as fh:
             notes = fh.read()
-    summary = build_report(suite, runs_dir, out, args.reps, tuple(args.command), notes)
-    print(f"{summary['n_runs']} runs -> {os.path.join(out, 'REPORT.md')}")
+    try:
+        summary = build_report(
+            suite,
+            runs_dir,
+            out,
+            args.reps,
+            tuple(args.command),
+            notes,
+            from_data=args.from_data,
+            data_dir=args.data,
+        )
+    except results_data.PublishedDataError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 1
+    data = args.data or out
+    if summary["source"] == "data":
+        source = f"from the data in {data} ({results_data.CURVES}, {results_data.MANIFEST})"
+    else:
+        source = f"from the run folders under {runs_dir}, published into {out}"
+    print(f"{summary['n_runs']} runs {source} -> {os.path.join(out, 'REPORT.md')}")
     return 0
 
 

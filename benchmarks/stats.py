@@ -1,6 +1,7 @@
 """The report's statistics, rliable's definitions (benchmarks/PROTOCOL.md): the IQM, the
 probability of improvement, their stratified-bootstrap CIs, and the wording rule that turns a
-P(improvement) and its CI into "better", "worse" or "no difference shown at this budget".
+P(improvement) and its CI into "better", "worse" or "no difference shown at this budget"; beside
+them, exact Mann–Whitney U tests of the per-seed scores and Holm's step-down adjustment.
 """
 
 from __future__ import annotations
@@ -13,6 +14,8 @@ import numpy as np
 MIN_RUNS_FOR_CI = 5
 DEFAULT_REPS = 10_000
 DEFAULT_BOOTSTRAP_SEED = 0
+# The level of the Holm-adjusted tests: two-sided, as the 95% CIs beside them.
+HOLM_ALPHA = 0.05
 
 
 def iqm(scores: np.ndarray) -> float:
@@ -108,22 +111,121 @@ def bootstrap_ci(
     return float(result.confidence_interval.low), float(result.confidence_interval.high)
 
 
-def poi_words(p: float, ci: tuple[float, float], n: tuple[int, int]) -> str:
+def mann_whitney_p(x: Sequence[float], y: Sequence[float]) -> float:
+    """The exact two-sided Mann–Whitney U test's p-value for two samples of per-seed scores;
+    NaN when a sample has no finite value (non-finite values are left out).
+
+    Without ties this is ``scipy.stats.mannwhitneyu(x, y, method="exact")``. That method's
+    distribution assumes no ties, so with tied scores (CartPole's 500s) the p-value comes from
+    the exact permutation distribution of U instead: every split of the pooled scores into the
+    two sample sizes (``scipy.stats.permutation_test`` on the midranks, whose sum in ``x`` is U
+    plus a constant), which counts a tie one half as U does.
+
+    Example:
+        >>> mann_whitney_p([1, 2, 3, 4, 5], [6, 7, 8, 9, 10])  # U = 0: 2 of 252 splits as far
+        0.007936507936507936
+    """
+    from scipy.stats import mannwhitneyu, permutation_test, rankdata
+
+    a = np.asarray(x, dtype=np.float64)
+    b = np.asarray(y, dtype=np.float64)
+    a = a[np.isfinite(a)]
+    b = b[np.isfinite(b)]
+    if not len(a) or not len(b):
+        return float("nan")
+    pooled = np.concatenate([a, b])
+    if len(np.unique(pooled)) == len(pooled):
+        return float(mannwhitneyu(a, b, alternative="two-sided", method="exact").pvalue)
+    ranks = rankdata(pooled)
+    result = permutation_test(
+        (ranks[: len(a)], ranks[len(a) :]),
+        lambda u, v, axis: np.sum(u, axis=axis),
+        permutation_type="independent",
+        vectorized=True,
+        n_resamples=np.inf,
+        alternative="two-sided",
+        batch=50_000,
+    )
+    return float(result.pvalue)
+
+
+def holm_adjust(pvalues: Sequence[float]) -> list[float]:
+    """Holm's step-down adjusted p-values, in the order given.
+
+    With the m p-values sorted, p_(1) <= ... <= p_(m), the i-th becomes
+    max over j <= i of min(1, (m - j + 1) p_(j)); rejecting every hypothesis whose adjusted
+    p-value is at most α is Holm's procedure at level α (family-wise error at most α).
+
+    Example:
+        >>> holm_adjust([0.01, 0.04, 0.03, 0.005])
+        [0.03, 0.06, 0.06, 0.02]
+    """
+    p = np.asarray(pvalues, dtype=np.float64)
+    if np.any(~np.isfinite(p)):
+        raise ValueError(f"Holm's adjustment needs finite p-values, got {p.tolist()}")
+    m = len(p)
+    adjusted = np.empty(m)
+    running = 0.0
+    for rank, i in enumerate(np.argsort(p, kind="stable")):
+        running = max(running, min(1.0, (m - rank) * float(p[i])))
+        adjusted[i] = running
+    return adjusted.tolist()
+
+
+def format_p(p: float) -> str:
+    """A p-value with three decimals, or in scientific notation below 0.001.
+
+    Example:
+        >>> format_p(0.031746), format_p(1.0), format_p(1.08e-05)
+        ('0.032', '1.000', '1.1e-05')
+    """
+    return f"{p:.3f}" if p >= 0.001 else f"{p:.1e}"
+
+
+def holm_words(adjusted: float, size: int, claim: bool, alpha: float = HOLM_ALPHA) -> str:
+    """The Holm-adjusted p-value of a verdict, and for a claim ("better"/"worse") whether it
+    survives the correction at ``alpha``.
+
+    Example:
+        >>> holm_words(0.127, 4, claim=True)
+        'Holm-adjusted Mann–Whitney p 0.127 in a family of 4: does not survive the correction'
+    """
+    words = f"Holm-adjusted Mann–Whitney p {format_p(adjusted)} in a family of {size}"
+    if not claim:
+        return words
+    if adjusted <= alpha:
+        return words + f": survives the correction at α = {alpha:g}"
+    return words + ": does not survive the correction"
+
+
+def poi_words(
+    p: float,
+    ci: tuple[float, float],
+    n: tuple[int, int],
+    holm: tuple[float, int] | None = None,
+) -> str:
     """The wording rule (PROTOCOL.md): "better"/"worse" only where the P(improvement) CI
-    excludes 0.5, and only with at least ``MIN_RUNS_FOR_CI`` runs on each side.
+    excludes 0.5, and only with at least ``MIN_RUNS_FOR_CI`` runs on each side. ``holm``
+    (adjusted p-value, family size) adds the comparison's test, which does not change the word.
 
     Example:
         >>> poi_words(0.9, (0.6, 1.0), (10, 10))
         'better (P(improvement) 0.90 [0.60, 1.00], n=10 vs 10)'
         >>> poi_words(0.6, (0.3, 0.9), (10, 10))
         'no difference shown at this budget (P(improvement) 0.60 [0.30, 0.90], n=10 vs 10)'
+        >>> words = poi_words(0.0, (0.0, 0.0), (5, 5), holm=(0.127, 4))
+        >>> words.startswith("worse"), words.endswith("does not survive the correction)")
+        (True, True)
     """
     if min(n) < MIN_RUNS_FOR_CI:
-        return f"no difference shown at this budget (n={n[0]} vs {n[1]}, too few runs for a CI)"
-    lo, hi = ci
-    figure = f"P(improvement) {p:.2f} [{lo:.2f}, {hi:.2f}], n={n[0]} vs {n[1]}"
-    if lo > 0.5:
-        return f"better ({figure})"
-    if hi < 0.5:
-        return f"worse ({figure})"
-    return f"no difference shown at this budget ({figure})"
+        word = "no difference shown at this budget"
+        figure = f"n={n[0]} vs {n[1]}, too few runs for a CI"
+    else:
+        lo, hi = ci
+        figure = f"P(improvement) {p:.2f} [{lo:.2f}, {hi:.2f}], n={n[0]} vs {n[1]}"
+        word = (
+            "better" if lo > 0.5 else "worse" if hi < 0.5 else "no difference shown at this budget"
+        )
+    if holm is not None:
+        figure += "; " + holm_words(holm[0], holm[1], claim=word in ("better", "worse"))
+    return f"{word} ({figure})"

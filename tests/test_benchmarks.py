@@ -399,7 +399,13 @@ def test_report_says_when_cbd_loses(tmp_path: Path, monkeypatch: pytest.MonkeyPa
         write_fake_run(tmp_path / r.rel_dir, [1.0 if r.variant.name == "CBD" else 9.0], 100.0)
     report.build_report(suite, str(tmp_path), str(tmp_path / "out"), reps=50)
     text = (tmp_path / "out" / "REPORT.md").read_text()
-    assert "CBD against Base: final: worse (P(improvement) 0.00 [0.00, 0.00], n=5 vs 5)" in text
+    # One env, one baseline: each family (the final score, the AUC) holds one comparison. All
+    # five CBD scores below all five Base ones: 2 of the 252 splits are as far, p = 2/252.
+    assert (
+        "CBD against Base: final: worse (P(improvement) 0.00 [0.00, 0.00], n=5 vs 5; "
+        "Holm-adjusted Mann–Whitney p 0.008 in a family of 1: survives the correction at "
+        "α = 0.05)"
+    ) in text
 
 
 def test_fewer_than_five_runs_print_no_ci_and_no_verdict(
@@ -420,7 +426,8 @@ def test_fewer_than_five_runs_print_no_ci_and_no_verdict(
     text = (tmp_path / "out" / "REPORT.md").read_text()
     assert "2.0 (n=3; range 1.0–3.0, no CI: n < 5)" in text
     assert "0.00 (n=3 vs 3; no CI: n < 5)" in text
-    assert "worse" not in text and "too few runs for a CI" in text
+    # No verdict says "worse" (the tests' section names the word only to say what rules it).
+    assert ": worse (" not in text and "too few runs for a CI" in text
 
 
 def test_rliable_library_imports_and_gives_the_ci() -> None:

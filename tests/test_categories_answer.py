@@ -78,8 +78,10 @@ def test_report_answers_per_env(tmp_path: Path, monkeypatch: pytest.MonkeyPatch)
     section = text[text.index("## Do categories matter?") : text.index("## Verdict")]
     for needle in (
         "| CartPole-v1 | AUC (decides) | 1.00 [1.00, 1.00] (n=5 vs 5) | 1.00 [1.00, 1.00] "
-        "(n=5 vs 5) | **yes**: CBD beats every ablation |",
-        "**no**: CBD A is better than CBD |",
+        "(n=5 vs 5) | **yes**: CBD beats every ablation; the tests against CBD A (adjusted p "
+        "0.063) and CBD B (adjusted p 0.063) do not survive Holm's correction |",
+        "**no**: CBD A is better than CBD; the test against CBD A (adjusted p 0.063) does not "
+        "survive Holm's correction |",
         "| MountainCar-v0 | AUC (decides) | 0.50 [",
         "**no difference shown at this budget**",
         "**not shown**: CBD beats CBD A; no difference shown against CBD B",
@@ -87,3 +89,14 @@ def test_report_answers_per_env(tmp_path: Path, monkeypatch: pytest.MonkeyPatch)
     ):
         assert needle in section, needle
     assert "Base" not in section  # a baseline is not an ablation
+    # Holm's family here is the 8 (env, ablation) comparisons on one score. Each of the four
+    # where one side's five scores all lie above the other's has p = 2/252; the rest tie with
+    # p = 1. The smallest four all adjust to 8 * 2/252 = 0.063: a claim, not a significant one.
+    tests = summary["tests"]["CBD A"]["auc"]
+    assert tests["CartPole-v1"].p == pytest.approx(2 / 252)
+    assert tests["CartPole-v1"].adjusted == pytest.approx(16 / 252)
+    assert tests["CartPole-v1"].size == 8 and not tests["CartPole-v1"].survives
+    assert tests["MountainCar-v0"].adjusted == pytest.approx(1.0)
+    # The baselines are their own family of 4 (one baseline, four envs): 4 * 2/252 survives.
+    base = summary["tests"]["Base"]["auc"]["CartPole-v1"]
+    assert base.size == 4 and base.adjusted == pytest.approx(8 / 252) and base.survives
