@@ -187,7 +187,8 @@ def test_eval_only_with_a_model_of_another_env(
         f"({trained_on}): leave --env-id out to evaluate on {trained_on}"
     )
     assert line == expected
-    module, called = MODULES[script], []
+    module = MODULES[script]
+    called: list[object] = []
     monkeypatch.setattr(module, "main", called.append)
     monkeypatch.setattr(sys, "argv", [script, *flags[:3], "--output-dir", str(tmp_path / "r")])
     module.run_cli()

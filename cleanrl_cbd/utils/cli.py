@@ -4,11 +4,13 @@ tyro parses the flags of a script's ``Args``; old flag names still parse (hidden
 ``--help``, each with a note); every flag is checked before anything is written; and bad input
 is one line on stderr, ``error: <problem and fix>``, with exit status 2 and no run folder.
 
-A script hands :func:`run` its ``main``, its ``Args`` class and its ``validate``. ``validate``
-checks the script's own flags, its env (spaces, made once and closed) and any model file, and
-raises ``ValueError``, ``TypeError`` or :class:`MissingPackage`; :func:`run` adds what every
-script shares: ``--resume`` with the flags stored in the checkpoint, ``--eval-only``'s env id
-from the model file, the seed, the output folder and the packages a run needs.
+A script hands :func:`run` its ``main``, its ``Args`` class and its ``validate``
+(``cleanrl_cbd.utils.checks``), which checks the flags every script shares
+(:func:`check_run_flags`: seed, output folder, the packages a run needs, ...), the script's own
+flags, its env (made once and closed, for its spaces) and any model file, and raises
+``ValueError``, ``TypeError`` or :class:`MissingPackage`. Before it, :func:`run` takes the flags
+that ``--resume`` does not give from the checkpoint, and ``--eval-only``'s env from the model
+file; after it, a resumed run's flags are matched against the checkpoint's.
 
 Example:
     >>> rename_deprecated(["--warmup", "64", "--seed=1"], "cbd_ppo_atari")[0]
@@ -28,7 +30,7 @@ import os
 import sys
 import tempfile
 from collections.abc import Callable, Sequence
-from typing import Any
+from typing import Any, NoReturn
 
 import gymnasium as gym
 
@@ -276,6 +278,8 @@ def check_run_flags(args: Any) -> None:
         except ImportError:
             raise MissingPackage('--track needs wandb: pip install "cbd-rl[wandb]"') from None
     require_package("tensorboard", "the run's TensorBoard log")
+    if args.progress and sys.stdout.isatty():
+        require_package("tqdm", "the progress bar (or --no-progress)")
     if args.capture_video:
         require_package("moviepy", "--capture-video")
     if not args.resume:
@@ -288,7 +292,9 @@ def check_run_flags(args: Any) -> None:
 def rename_deprecated(argv: Sequence[str], script: str) -> tuple[list[str], list[str]]:
     """``argv`` with the old flag names of ``script`` replaced by the new ones, and a note for
     each old name used."""
-    renamed, out, notes = old_flags(script), [], []
+    renamed = old_flags(script)
+    out: list[str] = []
+    notes: list[str] = []
     for token in argv:
         name, sep, value = token.partition("=")
         new = renamed.get(name.replace("_", "-")) if token.startswith("--") else None
@@ -339,14 +345,15 @@ def one_line(exc: BaseException) -> str:
     return " ".join(str(exc).split()) or type(exc).__name__
 
 
-def fail(message: str) -> None:
+def fail(message: str) -> NoReturn:
     """Bad input: ``error: <message>`` on stderr, exit status 2."""
     print(f"error: {message}", file=sys.stderr)
     sys.exit(2)
 
 
 def prepare(args: Any, given: set[str], script: str, validate: Callable[[Any], None]) -> Any:
-    """Every check before anything is written; returns the args the run will use."""
+    """Every check before anything is written (``validate`` runs :func:`check_run_flags` too);
+    returns the args the run will use."""
     if args.resume:
         args = resumed_args(args, given, script)
     if args.eval_only and args.load_model:  # the env the model was trained on, unless given
@@ -356,7 +363,6 @@ def prepare(args: Any, given: set[str], script: str, validate: Callable[[Any], N
         if "env_kwargs" not in given and isinstance(meta.get("env_kwargs"), dict):
             args = dataclasses.replace(args, env_kwargs=json.dumps(meta["env_kwargs"]))
     validate(args)
-    check_run_flags(args)
     if args.resume:
         defaults = checkpoint.config_of(type(args)())
         checkpoint.read_manifest(args.resume, script, checkpoint.config_of(args), defaults)

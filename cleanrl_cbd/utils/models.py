@@ -99,7 +99,7 @@ def beliefs_beside(model_path: str, envs: Any) -> Any:
 
 def write_eval_only(args: Any, default_name: str, returns: Any) -> dict[str, Any]:
     """``--eval-only``'s result: ``<output dir>/<run name>/eval.json`` (``default_name`` unless
-    ``--run-name``) with the mean and every episode's return.
+    ``--run-name``) with the mean and every episode's return, and its summary line.
 
     Example:
         >>> import tempfile
@@ -107,7 +107,7 @@ def write_eval_only(args: Any, default_name: str, returns: Any) -> dict[str, Any
         >>> with tempfile.TemporaryDirectory() as d:
         ...     args = SimpleNamespace(output_dir=d, run_name=None)
         ...     write_eval_only(args, "ev", np.array([1.0, 3.0]))["eval/episodic_return"]
-        eval/episodic_return=2.00 ± 1.00
+        ev: eval/episodic_return=2.00 ± 1.00
         2.0
     """
     run_dir = os.path.join(args.output_dir, args.run_name or default_name)
@@ -118,5 +118,6 @@ def write_eval_only(args: Any, default_name: str, returns: Any) -> dict[str, Any
     }
     with open(os.path.join(run_dir, "eval.json"), "w", encoding="utf-8") as fh:
         json.dump(summary, fh, indent=2)
-    print(f"eval/episodic_return={np.mean(returns):.2f} ± {np.std(returns):.2f}")
+    name = args.run_name or default_name
+    print(f"{name}: eval/episodic_return={np.mean(returns):.2f} ± {np.std(returns):.2f}")
     return summary
