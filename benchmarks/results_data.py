@@ -282,7 +282,8 @@ def run_provenance(run_dir: str, config: dict[str, Any] | None) -> dict[str, Any
 
 def belief_summary(path: str) -> dict[str, Any]:
     """What the report draws from a saved store: for action frequencies, each used category's
-    count and P_k(a); a Gaussian store (continuous actions) gives no figure, so only its kind.
+    count and P_k(a); a Gaussian store (continuous actions) gives no figure, so only its kind;
+    a file this code cannot read, its error (no figure either).
 
     Example (a store saved by the scripts' ``--save-model``):
         >>> import gymnasium as gym, tempfile
@@ -298,7 +299,10 @@ def belief_summary(path: str) -> dict[str, Any]:
     """
     from cbd_wrappers import BeliefStore  # the store's code (and scikit-learn) only here
 
-    rows = BeliefStore.load(path).summary()
+    try:
+        rows = BeliefStore.load(path).summary()
+    except ValueError as err:  # the store's one error for a file it cannot read
+        return {"kind": "unreadable", "error": str(err), "categories": []}
     if "probs" not in rows[0]:
         return {"kind": "gaussian", "categories": []}
     used = [

@@ -176,6 +176,11 @@ def test_the_manifest_says_what_each_run_is(tmp_path: Path, rich_suite: tuple[Su
     assert old["source"] == "not recorded" and old["machine"] == "not recorded"
     assert old["code"] == "not recorded" and old["versions"] == {"torch": "2.5.1+cpu"}
     assert by_key["CartPole-v1", "Base", 1]["beliefs"] is None
+    # A store this code cannot read is said so, and gives no figure rather than no report.
+    broken = tmp_path / "broken.npz"
+    broken.write_bytes(b"not a store")
+    unreadable = results_data.belief_summary(str(broken))
+    assert unreadable["kind"] == "unreadable" and "broken.npz" in unreadable["error"]
     assert by_key["CartPole-v1", "Base", 3]["sps"] is None  # no SPS logged
 
     with gzip.open(tmp_path / "curves.csv.gz", "rt", encoding="utf-8") as fh:

@@ -62,7 +62,7 @@ def test_section_lists_each_configuration_and_its_command(tmp_path: Path) -> Non
 
 
 def test_commands_write_where_the_suite_keeps_its_runs(tmp_path: Path) -> None:
-    # fair-mujoco keeps its runs in benchmarks/results, not the default benchmarks/runs.
+    # fair-mujoco's runs_dir is benchmarks/results, not the default benchmarks/runs.
     suite = replace(suites.SUITES["fair-classic"], runs_dir="benchmarks/results")
     for i, variant in enumerate(FLAGS):
         export(tmp_path, "CartPole-v1", variant, 100.0 + i)
