@@ -690,13 +690,27 @@ class BeliefStore:
             state.update({f"space.{name}.{k}": v for k, v in _space_arrays(space).items()})
         return state
 
-    def save(self, path: str | os.PathLike[str] | BinaryIO) -> None:
+    def save(self, path: str | os.PathLike[str] | BinaryIO, *, flush: bool = True) -> None:
         """Write everything to one ``.npz`` (arrays + a JSON header) at a path or into a binary
         file object; no pickle.
 
-        The file holds the pairs credited so far; call :meth:`flush` first to credit those still
-        waiting in attached wrappers' batches (a checkpoint that saves those batches itself does
-        not, or they would count twice on resume)."""
+        First the pairs still waiting in attached wrappers' batches are credited (as
+        :meth:`freeze` does), so the file holds every executed pair. ``flush=False`` saves only
+        what is credited: a checkpoint that saves those batches itself passes it, or they would
+        count twice on resume.
+
+        Example:
+            >>> import gymnasium as gym, io
+            >>> from cbd_wrappers import CBDBeliefWrapper
+            >>> env = CBDBeliefWrapper(gym.make("CartPole-v1"), n_categories=2, warmup=8)
+            >>> _ = env.reset(seed=0)
+            >>> _ = env.step(0)
+            >>> env.store.save(io.BytesIO())
+            >>> env.store.n_observed
+            1
+        """
+        if flush:
+            self.flush()
         meta = {
             "format": FORMAT,
             "version": FORMAT_VERSION,

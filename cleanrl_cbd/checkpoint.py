@@ -405,7 +405,9 @@ def derived_seed(seed: int, step: int) -> int:
 
 def _save_store(store: Any, path: str) -> None:
     buffer = io.BytesIO()
-    store.save(buffer)
+    # The wrappers' waiting pairs are saved with the wrappers; crediting them here would change
+    # the run and count them twice on resume.
+    store.save(buffer, flush=False)
     atomic_write(path, lambda fh: fh.write(buffer.getvalue()))
 
 

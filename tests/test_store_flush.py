@@ -35,16 +35,23 @@ def run(vector: bool, steps: int = 30) -> tuple[Any, int]:
 
 
 @pytest.mark.parametrize("vector", [False, True])
-def test_flush_then_save_holds_every_executed_pair(tmp_path: Path, vector: bool) -> None:
+def test_save_credits_every_executed_pair_first(tmp_path: Path, vector: bool) -> None:
     env, executed = run(vector)
     assert env.store.n_observed == 0 and executed >= 25  # all wait in the wrapper's batch
-    env.store.save(tmp_path / "as-is.npz")  # save alone changes nothing (checkpoints rely on it)
+    # A checkpoint saves the batches itself: flush=False leaves them waiting.
+    env.store.save(tmp_path / "as-is.npz", flush=False)
     assert env.store.n_observed == 0
-    env.store.flush()
+    env.store.save(tmp_path / "b.npz")  # as freeze() does: credit the waiting pairs, then save
     assert env.store.n_observed == executed
-    env.store.save(tmp_path / "b.npz")
     assert BeliefStore.load(tmp_path / "b.npz").n_observed == executed
     assert BeliefStore.load(tmp_path / "as-is.npz").n_observed == 0
+
+
+@pytest.mark.parametrize("vector", [False, True])
+def test_flush_credits_the_waiting_pairs(vector: bool) -> None:
+    env, executed = run(vector)
+    env.store.flush()
+    assert env.store.n_observed == executed
 
 
 def test_flush_reaches_every_attached_wrapper() -> None:
