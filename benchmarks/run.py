@@ -31,6 +31,7 @@ from typing import Any
 
 from benchmarks.core.paths import REPO_ROOT
 from benchmarks.core.provenance import provenance
+from benchmarks.results_data import has_published, read_published
 from benchmarks.suites import SUITES, TUNED_DIR, Run, TunedConfigError, get_suite, resolve_tuned
 
 
@@ -80,6 +81,17 @@ def plan(
         command = (*run.command(python, os.path.dirname(run_dir)), *extra)
         jobs.append(Job(run, run_dir, command))
     return jobs
+
+
+def published_runs(suite_name: str) -> set[tuple[str, str, int]]:
+    """(env, variant, seed) of every finished run in the suite's committed data
+    (``manifest.json`` in its results folder): a reported seed is run once, so these never run
+    again, even on a clone without the raw run folders."""
+    results_dir = SUITES[suite_name].results_dir
+    if not results_dir or not has_published(os.path.join(REPO_ROOT, results_dir)):
+        return set()
+    manifest, _ = read_published(os.path.join(REPO_ROOT, results_dir))
+    return {(r["env"], r["variant"], int(r["seed"])) for r in manifest["runs"] if r["done"]}
 
 
 def run_job(job: Job, cwd: str = REPO_ROOT) -> dict[str, Any]:
@@ -186,8 +198,15 @@ def main(argv: list[str] | None = None) -> int:
         parser.exit(2, f"error: {exc}\n")
     if not jobs:
         parser.error("the filters select no runs")
-    todo = [job for job in jobs if not is_done(job.run_dir)]
+    published = published_runs(args.suite)
+    todo = []
+    for job in jobs:
+        key = (job.run.env.env_id, job.run.variant.name, job.run.seed)
+        if not is_done(job.run_dir) and key not in published:
+            todo.append(job)
     print(f"suite {args.suite}: {len(jobs)} runs, {len(jobs) - len(todo)} already done")
+    if published:
+        print(f"  ({len(published)} published in {SUITES[args.suite].results_dir}: not run again)")
     if args.dry_run:
         for job in todo:
             print(shlex.join(job.command))  # quoted, so JSON arguments can be pasted

@@ -431,9 +431,6 @@ SUITES["fair-mujoco"] = Suite(
     "CBDSAC with one category on CBDSAC's tuned configuration; report seeds 1000-1004.",
     results_dir="benchmarks/results/fair-mujoco",
     tuned=True,
-    # Its 60 runs take several sessions, possibly on several machines, so the finished ones are
-    # kept in git (benchmarks/results/fair-mujoco/.gitignore leaves out the weights).
-    runs_dir="benchmarks/results",
 )
 
 

@@ -134,8 +134,7 @@ def test_a_suites_runs_dir_is_where_run_writes_and_report_reads(
     monkeypatch: pytest.MonkeyPatch,
     capsys: pytest.CaptureFixture[str],
 ) -> None:
-    # fair-mujoco's runner writes under benchmarks/results; its folders there are git-ignored.
-    assert suites.SUITES["fair-mujoco"].runs_dir == "benchmarks/results"
+    assert suites.SUITES["fair-mujoco"].runs_dir == "benchmarks/runs"
     assert suites.SUITES["fair-classic"].runs_dir == "benchmarks/runs"
     kept = tmp_path / "kept"
     monkeypatch.setitem(suites.SUITES, "tiny", dataclasses.replace(tiny_suite, runs_dir=str(kept)))

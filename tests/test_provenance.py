@@ -60,3 +60,16 @@ def test_relative_command_keeps_flags_and_outside_paths() -> None:
     inside = os.path.join(REPO_ROOT, "benchmarks", "runs", "x")
     line = prov.relative_command([sys.executable, "-m", "m", f"--output-dir={inside}", "/tmp/y"])
     assert line == "python -m m --output-dir=benchmarks/runs/x /tmp/y"
+
+
+def test_published_report_runs_are_never_run_again(tmp_path: Path, capsys) -> None:
+    """A clone has fair-mujoco's data but not its run folders: the runner must not start its
+    reported seeds again (PROTOCOL.md: a reported seed is run once)."""
+    from benchmarks import run
+
+    assert len(run.published_runs("fair-mujoco")) == 60
+    empty = tmp_path / "runs"
+    assert run.main(["--suite", "fair-mujoco", "--runs-dir", str(empty), "--dry-run"]) == 0
+    out = capsys.readouterr().out
+    assert "60 runs, 60 already done" in out and "cbd_sac_continuous.py" not in out
+    assert run.published_runs("paper-classic") == set()  # nothing published yet
