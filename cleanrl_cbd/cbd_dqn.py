@@ -17,6 +17,7 @@ is DQN, Double DQN (``--double``) or Dueling DQN (``--dueling``). The TD target 
 * Images (uint8 (H, W[, C])) become 84×84 grayscale stacks of ``--frame-stack`` frames for the
   Nature CNN; replay keeps uint8. ``--env-kwargs`` goes to every ``gym.make`` (CarRacing-v3
   needs '{"continuous": false}'). MetaDrive ids run async with ``--vector-env auto``.
+* ``--no-cbd --munchausen``: the Munchausen DQN baseline (see :func:`munchausen_target`).
 * Defaults: rl-baselines3-zoo's CartPole DQN; β 0 → 0.5 over half the run, chosen on tuning
   seeds 100-104 (benchmarks/results/classic/TUNING.md; other suites: benchmarks/suites.py).
 
@@ -110,6 +111,14 @@ class Args(common.AblationArgs, common.RunArgs):
     """Double DQN: the online network picks q(·|s'), the target network evaluates it"""
     dueling: bool = False
     """Dueling architecture: Q = V + A - mean(A)"""
+    munchausen: bool = False
+    """Munchausen DQN's target (Vieillard et al., 2020): needs --no-cbd, not with --double"""
+    munchausen_alpha: float = 0.9
+    """M-DQN's α in [0, 1], the weight of the bonus α·[τ ln π(a|s)] (0: soft DQN)"""
+    munchausen_tau: float = 0.03
+    """M-DQN's entropy temperature τ > 0 of π = softmax(Q⁻/τ) (not --tau, the target update)"""
+    munchausen_clip: float = -1.0
+    """M-DQN's l₀ < 0: the bonus τ ln π(a|s) is clipped to [l₀, 0]"""
     log_every: int = 100
     """env steps between losses/*, charts/SPS and cbd/* records (at the next training phase)"""
 
@@ -224,6 +233,31 @@ class QNetwork(nn.Module):
         return self.head(h)
 
 
+def munchausen_target(
+    q_now: torch.Tensor,
+    actions: torch.Tensor,
+    rewards: torch.Tensor,
+    not_done: torch.Tensor,
+    q_next: torch.Tensor,
+    gamma: float,
+    alpha: float,
+    tau: float,
+    clip: float,
+) -> torch.Tensor:
+    """M-DQN's target (Vieillard, Pietquin, Geist, "Munchausen Reinforcement Learning",
+    NeurIPS 2020), all from the target net: ``q_now`` = Q⁻(s, ·), ``q_next`` = Q⁻(s', ·)::
+
+        y = r + α [τ ln π(a|s)]_{l₀}^0 + γ (1 − d) Σ_a' π(a'|s') (Q⁻(s', a') − τ ln π(a'|s'))
+
+    π = softmax(Q⁻/τ), ln π by ``log_softmax`` (Q⁻/τ − logsumexp(Q⁻/τ): stable at small τ);
+    ``clip`` = l₀ < 0 bounds the bonus, as ln π(a|s) → −∞ when π(a|s) → 0; d does not mask it."""
+    tau_log_pi = tau * torch.log_softmax(q_now / tau, dim=1)
+    bonus = alpha * tau_log_pi.gather(1, actions)[:, 0].clamp(clip, 0.0)
+    log_pi_next = torch.log_softmax(q_next / tau, dim=1)
+    soft_value = (log_pi_next.exp() * (q_next - tau * log_pi_next)).sum(dim=1)
+    return rewards + bonus + gamma * not_done * soft_value
+
+
 def evaluate(
     q_network: QNetwork, envs: gym.vector.VectorEnv, seed: int, device: torch.device
 ) -> np.ndarray:
@@ -240,6 +274,7 @@ def evaluate(
 
 def default_run_name(args: Args) -> str:
     variant = ("cbdq" if args.cbd else "dqn") + "-double" * args.double + "-dueling" * args.dueling
+    variant += "-munchausen" * args.munchausen
     env = args.env_id.replace("/", "-")
     return f"{env}__{args.exp_name}__{variant}__{args.seed}__{int(time.time())}"
 
@@ -383,11 +418,17 @@ def main(args: Args) -> dict[str, Any]:
                     chunk_end = g + (1 if args.double else tnf - n_gradient_steps % tnf)
                     rows = slice(g * n_batch, min(chunk_end, args.gradient_steps) * n_batch)
                     target_q = target_network(phase_next[rows])
-                    select_q = q_network(phase_next[rows]) if args.double else target_q
-                    prior = None if phase_prior is None else phase_prior[rows]
-                    b = discrete_preference(select_q, prior, beta, args.smoothing, temp, top_k)
-                    next_value = expected_value(target_q, b)  # Σ_a b(a|s') Q⁻(s', a)
-                    td_targets = phase_rewards[rows] + gamma * phase_not_done[rows] * next_value
+                    if args.munchausen:  # Q⁻ at s as well: the bonus is τ ln π(a|s)
+                        q_now = target_network(phase_obs[rows])
+                        sampled = (phase_actions[rows], phase_rewards[rows], phase_not_done[rows])
+                        m_flags = (args.munchausen_alpha, args.munchausen_tau, args.munchausen_clip)
+                        td_targets = munchausen_target(q_now, *sampled, target_q, gamma, *m_flags)
+                    else:
+                        select_q = q_network(phase_next[rows]) if args.double else target_q
+                        prior = None if phase_prior is None else phase_prior[rows]
+                        b = discrete_preference(select_q, prior, beta, args.smoothing, temp, top_k)
+                        next_value = expected_value(target_q, b)  # Σ_a b(a|s') Q⁻(s', a)
+                        td_targets = phase_rewards[rows] + gamma * phase_not_done[rows] * next_value
                 batch = slice(g * n_batch, (g + 1) * n_batch)
                 td_target = td_targets[batch.start - chunk_start * n_batch :][:n_batch]
                 with torch.enable_grad():

@@ -11,6 +11,7 @@ so that a run started from Python writes nothing for bad input either.
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import gymnasium as gym
@@ -54,6 +55,24 @@ def check_dqn_flags(args: Any) -> None:
         raise ValueError("--batch-size must not exceed --buffer-size")
     if not args.hidden_sizes or min(args.hidden_sizes) < 1:
         raise ValueError(f"--hidden-sizes must be positive, got {args.hidden_sizes}")
+    if args.munchausen:  # without it its flags are unused, as in CleanRL: no check
+        check_munchausen_flags(args)
+
+
+def check_munchausen_flags(args: Any) -> None:
+    """``--munchausen``: a DQN baseline target (M-DQN) whose policy is softmax(Q⁻/τ)."""
+    if args.cbd:
+        raise ValueError("--munchausen needs --no-cbd: CBD with Munchausen targets is not defined")
+    if args.double:
+        why = "M-DQN's policy softmax(Q⁻/τ) comes from the target network"
+        raise ValueError(f"--munchausen is incompatible with --double: {why}")
+    if args.smoothing != "max":
+        raise ValueError("--munchausen uses its own softmax(Q⁻/τ): --smoothing must stay max")
+    require_unit(args, "munchausen_alpha")
+    require_above_zero(args, "munchausen_tau")
+    clip = args.munchausen_clip
+    if not (math.isfinite(clip) and clip < 0):
+        raise ValueError(f"--munchausen-clip (l₀) must be finite and < 0, got {clip}")
 
 
 def validate_dqn(args: Any) -> None:
