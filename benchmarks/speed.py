@@ -37,7 +37,7 @@ import subprocess
 import sys
 import tempfile
 import time
-from collections.abc import Iterable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import asdict, dataclass, field
 from typing import Any, Literal
 
@@ -378,18 +378,25 @@ def measure(
 
 # ---------------------------------------------------------------------------- SB3 child
 def sb3_model(spec: dict[str, Any]) -> Any:
-    """An SB3 DQN, SAC or PPO for ``spec`` (``algo``, ``env_id``, ``steps``, ``kwargs``)."""
+    """An SB3 DQN (``cbd-dqn``: CBDDQN), SAC or PPO for ``spec`` (``algo``, ``env_id``,
+    ``steps``, ``kwargs``)."""
     algo, env_id, kwargs = spec["algo"], spec["env_id"], dict(spec.get("kwargs", {}))
     seed = int(spec.get("seed", 1))
-    if algo == "dqn":
-        from stable_baselines3 import DQN
+    if algo in ("dqn", "cbd-dqn"):
         from stable_baselines3.common.env_util import make_vec_env
+
+        if algo == "dqn":
+            from stable_baselines3 import DQN as algorithm
+        else:
+            from cbd_wrappers.sb3 import CBDDQN as algorithm
 
         dqn = {**SB3_DQN_ZOO, **kwargs}
         net_arch = list(dqn.pop("net_arch"))
         env = make_vec_env(env_id, n_envs=1, seed=seed)
         policy_kwargs = {"net_arch": net_arch}
-        return DQN("MlpPolicy", env, policy_kwargs=policy_kwargs, seed=seed, device="cpu", **dqn)
+        return algorithm(
+            "MlpPolicy", env, policy_kwargs=policy_kwargs, seed=seed, device="cpu", **dqn
+        )
     if algo == "sac":
         from stable_baselines3 import SAC
         from stable_baselines3.common.env_util import make_vec_env
@@ -401,16 +408,6 @@ def sb3_model(spec: dict[str, Any]) -> Any:
         env = make_vec_env(env_id, n_envs=1, seed=seed)
         policy_kwargs = {"net_arch": [256, 256]}
         return SAC("MlpPolicy", env, policy_kwargs=policy_kwargs, seed=seed, device="cpu", **sac)
-    if algo == "cbd-dqn":
-        from stable_baselines3.common.env_util import make_vec_env
-
-        from cbd_wrappers.sb3 import CBDDQN
-
-        dqn = {**SB3_DQN_ZOO, **kwargs}
-        net_arch = list(dqn.pop("net_arch"))
-        env = make_vec_env(env_id, n_envs=1, seed=seed)
-        policy_kwargs = {"net_arch": net_arch}
-        return CBDDQN("MlpPolicy", env, policy_kwargs=policy_kwargs, seed=seed, device="cpu", **dqn)
     if algo == "ppo":
         import ale_py
         import gymnasium as gym
@@ -828,12 +825,15 @@ def finite_or_none(x: Any) -> Any:
     return x
 
 
-def write_outputs(data: dict[str, Any], out: str) -> str:
-    """``out`` (markdown) and the raw data beside it (``.json``); returns the JSON's path."""
+def write_outputs(
+    data: dict[str, Any], out: str, render: Callable[[dict[str, Any]], str] = render_markdown
+) -> str:
+    """``out`` (markdown, by ``render``) and the raw data beside it (``.json``); returns the
+    JSON's path."""
     os.makedirs(os.path.dirname(os.path.abspath(out)), exist_ok=True)
     json_path = os.path.splitext(out)[0] + ".json"
     with open(out, "w", encoding="utf-8") as fh:
-        fh.write(render_markdown(data))
+        fh.write(render(data))
     with open(json_path, "w", encoding="utf-8") as fh:
         json.dump(finite_or_none(data), fh, indent=2)
         fh.write("\n")
@@ -1009,6 +1009,13 @@ def render_contention(data: dict[str, Any]) -> str:
     return "\n".join(lines) + "\n"
 
 
+def invocation(argv: list[str] | None) -> str:
+    """The command line of this benchmark run, as a user would type it."""
+    return shlex.join(
+        ["python", "-m", "benchmarks.speed", *(sys.argv[1:] if argv is None else argv)]
+    )
+
+
 def contention_main(args: argparse.Namespace, argv: list[str] | None) -> int:
     """``--contention``: run :func:`contention_configs` and write the report to ``args.out``."""
     only = [name.strip() for name in args.only.split(",") if name.strip()]
@@ -1027,9 +1034,7 @@ def contention_main(args: argparse.Namespace, argv: list[str] | None) -> int:
     data = {
         "date": started.isoformat(timespec="seconds"),
         "elapsed_s": round(time.perf_counter() - start, 1),
-        "command": shlex.join(
-            ["python", "-m", "benchmarks.speed", *(sys.argv[1:] if argv is None else argv)]
-        ),
+        "command": invocation(argv),
         "machine": machine,
         "quick": args.quick,
         "repeats": args.repeats,
@@ -1038,13 +1043,7 @@ def contention_main(args: argparse.Namespace, argv: list[str] | None) -> int:
         "beside": [asdict(m) for m in beside],
     }
     out = args.out if args.out != DEFAULT_OUT else CONTENTION_OUT
-    os.makedirs(os.path.dirname(os.path.abspath(out)), exist_ok=True)
-    json_path = os.path.splitext(out)[0] + ".json"
-    with open(out, "w", encoding="utf-8") as fh:
-        fh.write(render_contention(data))
-    with open(json_path, "w", encoding="utf-8") as fh:
-        json.dump(finite_or_none(data), fh, indent=2)
-        fh.write("\n")
+    json_path = write_outputs(data, out, render_contention)
     print(f"wrote {out} and {json_path}")
     return 0
 
@@ -1139,9 +1138,7 @@ def main(argv: list[str] | None = None) -> int:
     data = {
         "date": started.isoformat(timespec="seconds"),
         "elapsed_s": round(time.perf_counter() - start, 1),
-        "command": shlex.join(
-            ["python", "-m", "benchmarks.speed", *(sys.argv[1:] if argv is None else argv)]
-        ),
+        "command": invocation(argv),
         "machine": machine,
         "quick": args.quick,
         "repeats": args.repeats,
