@@ -444,9 +444,8 @@ def has_published(data_dir: str) -> bool:
     return os.path.exists(os.path.join(data_dir, MANIFEST))
 
 
-def read_published(data_dir: str) -> tuple[dict[str, Any], list[RunResult]]:
-    """The manifest and the runs of the data in ``data_dir``, in the manifest's order; the
-    curves are checked against the manifest's SHA-256 and per-run counts."""
+def read_manifest(data_dir: str) -> dict[str, Any]:
+    """The manifest in ``data_dir``, checked to be of the format this code reads."""
     manifest = _read_json(os.path.join(data_dir, MANIFEST))
     if manifest is None:
         raise PublishedDataError(f"no {MANIFEST} in {data_dir}")
@@ -455,6 +454,13 @@ def read_published(data_dir: str) -> tuple[dict[str, Any], list[RunResult]]:
             f"{os.path.join(data_dir, MANIFEST)}: format {manifest.get('format')!r} version "
             f"{manifest.get('version')!r}; this code reads {FORMAT!r} version {FORMAT_VERSION}"
         )
+    return manifest
+
+
+def read_published(data_dir: str) -> tuple[dict[str, Any], list[RunResult]]:
+    """The manifest and the runs of the data in ``data_dir``, in the manifest's order; the
+    curves are checked against the manifest's SHA-256 and per-run counts."""
+    manifest = read_manifest(data_dir)
     with open(os.path.join(data_dir, manifest["curves"]["file"]), "rb") as fh:
         packed = fh.read()
     if _sha256(packed) != manifest["curves"]["sha256"]:

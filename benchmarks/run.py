@@ -31,7 +31,7 @@ from typing import Any
 
 from benchmarks.core.paths import REPO_ROOT
 from benchmarks.core.provenance import provenance
-from benchmarks.results_data import has_published, read_published
+from benchmarks.results_data import has_published, read_manifest
 from benchmarks.suites import SUITES, TUNED_DIR, Run, TunedConfigError, get_suite, resolve_tuned
 
 
@@ -90,7 +90,7 @@ def published_runs(suite_name: str) -> set[tuple[str, str, int]]:
     results_dir = SUITES[suite_name].results_dir
     if not results_dir or not has_published(os.path.join(REPO_ROOT, results_dir)):
         return set()
-    manifest, _ = read_published(os.path.join(REPO_ROOT, results_dir))
+    manifest = read_manifest(os.path.join(REPO_ROOT, results_dir))
     return {(r["env"], r["variant"], int(r["seed"])) for r in manifest["runs"] if r["done"]}
 
 
