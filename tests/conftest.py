@@ -9,13 +9,6 @@ import torch
 torch.set_num_threads(1)
 
 
-def state_equal(a: dict[str, np.ndarray], b: dict[str, np.ndarray]) -> bool:
-    """Exact equality of two store state dicts (same keys, same arrays)."""
-    if a.keys() != b.keys():
-        return False
-    return all(np.array_equal(np.asarray(a[k]), np.asarray(b[k])) for k in a)
-
-
 @pytest.fixture(autouse=True)
 def keep_denormals() -> None:
     """Each test starts with torch's default arithmetic: the scripts' ``seed_everything`` turns

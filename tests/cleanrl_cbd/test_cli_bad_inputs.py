@@ -19,7 +19,7 @@ import torch
 
 from cleanrl_cbd import cbd_dqn, cbd_ppo_atari, cbd_sac_continuous
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 MODULES = {
     "cbd_dqn": cbd_dqn,
     "cbd_sac_continuous": cbd_sac_continuous,

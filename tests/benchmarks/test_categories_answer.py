@@ -9,7 +9,7 @@ import pytest
 from benchmarks import report, suites
 from benchmarks.ablations import ablation_names, categories_decision
 from benchmarks.suites import EnvSpec, Suite, Variant
-from tests.test_benchmarks import write_fake_run
+from tests.benchmarks.test_benchmarks import write_fake_run
 
 TIE = (0.5, (0.3, 0.7), (10, 10))
 BETTER = (0.8, (0.6, 0.95), (10, 10))

@@ -9,10 +9,10 @@ import gymnasium as gym
 import numpy as np
 import pytest
 import torch
-from conftest import state_equal
 from gymnasium import spaces
 
 from cbd_wrappers import BeliefStore
+from tests.helpers import state_equal
 
 OBS = spaces.Box(-np.inf, np.inf, (3,), np.float32)
 

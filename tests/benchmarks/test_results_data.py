@@ -17,7 +17,7 @@ import pytest
 from benchmarks import report, results_data, suites
 from benchmarks.suites import EnvSpec, Suite, Variant
 from cbd_wrappers import BeliefStore
-from tests.test_benchmarks import write_fake_run
+from tests.benchmarks.test_benchmarks import write_fake_run
 
 
 def add_run_files(run_dir: Path, seed: int, provenance: bool) -> None:

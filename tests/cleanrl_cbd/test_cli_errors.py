@@ -21,7 +21,7 @@ import torch
 from cleanrl_cbd import cbd_dqn, cbd_ppo_atari, cbd_sac_continuous
 from cleanrl_cbd.checkpoint import Checkpointer
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 SCRIPTS = {
     "cbd_dqn": cbd_dqn,
     "cbd_sac_continuous": cbd_sac_continuous,

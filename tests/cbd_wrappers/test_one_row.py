@@ -12,10 +12,10 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 import pytest
-from conftest import state_equal
 from gymnasium import spaces
 
 from cbd_wrappers import BeliefStore, CBDBeliefWrapper
+from tests.helpers import state_equal
 
 BOX_OBS = spaces.Box(-np.inf, np.inf, (5,), np.float32)
 ACTION_SPACES = [spaces.Discrete(3), spaces.Box(-1.0, 1.0, (2,), np.float32)]

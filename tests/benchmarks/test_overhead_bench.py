@@ -11,7 +11,7 @@ import pytest
 
 from benchmarks import overhead
 
-REPO = Path(__file__).resolve().parent.parent
+REPO = Path(__file__).resolve().parents[2]
 
 
 def _in_git_checkout() -> bool:

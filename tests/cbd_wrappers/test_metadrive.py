@@ -19,7 +19,7 @@ import pytest
 import cbd_wrappers.envs
 from cbd_wrappers.envs import METADRIVE_MAPS, metadrive_env_id
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 
 
 def test_ids_are_registered_without_importing_metadrive() -> None:

@@ -19,12 +19,12 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 import pytest
-from conftest import state_equal
 from gymnasium import spaces
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from cbd_wrappers import BeliefStore, CBDBeliefVectorWrapper
+from tests.helpers import state_equal
 
 OBS = spaces.Box(-np.inf, np.inf, (3,), np.float32)
 _SETTINGS = settings(max_examples=300, deadline=None)

@@ -12,7 +12,7 @@ from pathlib import Path
 
 import pytest
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 ENTRY_POINTS = {
     "cbd-dqn": "cleanrl_cbd.cbd_dqn:run_cli",
     "cbd-sac": "cleanrl_cbd.cbd_sac_continuous:run_cli",

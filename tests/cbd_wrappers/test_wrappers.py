@@ -5,11 +5,11 @@ from __future__ import annotations
 import gymnasium as gym
 import numpy as np
 import pytest
-from conftest import state_equal
 from gymnasium.utils.env_checker import check_env
 from gymnasium.vector import AsyncVectorEnv, AutoresetMode, SyncVectorEnv
 
 from cbd_wrappers import BeliefStore, CBDBeliefVectorWrapper, CBDBeliefWrapper, LinearSchedule
+from tests.helpers import state_equal
 
 
 def trained_store(env_id: str, **kw) -> BeliefStore:

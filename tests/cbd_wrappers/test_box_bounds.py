@@ -20,13 +20,13 @@ from typing import Any
 
 import numpy as np
 import pytest
-from conftest import state_equal
 from gymnasium import spaces
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from test_action_checks import _ACTION_DTYPES, box_spaces, box_values
 
 from cbd_wrappers import BeliefStore
+from tests.cbd_wrappers.test_action_checks import _ACTION_DTYPES, box_spaces, box_values
+from tests.helpers import state_equal
 
 # Every construction and check here must be free of numpy's overflow / divide / invalid warnings.
 pytestmark = pytest.mark.filterwarnings("error::RuntimeWarning")

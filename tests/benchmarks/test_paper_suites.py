@@ -14,7 +14,7 @@ import tyro
 
 from benchmarks.suites import get_suite
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 
 
 def script_module(path: str) -> ModuleType:

@@ -23,7 +23,7 @@ import torch
 from cleanrl_cbd import checkpoint
 from cleanrl_cbd.checkpoint import Checkpointer, CheckpointError, read_manifest
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 TIME_KEYS = ("SPS", "perf/", "time")
 
 

@@ -15,11 +15,11 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 import pytest
-from conftest import state_equal
 from gymnasium import spaces
 from gymnasium.vector import AutoresetMode
 
 from cbd_wrappers import CBDBeliefVectorWrapper, LinearSchedule
+from tests.helpers import state_equal
 
 
 class _TableEnv(gym.Env):

@@ -16,7 +16,7 @@ pytest.importorskip("stable_baselines3")
 
 
 def load_script() -> ModuleType:
-    path = Path(__file__).resolve().parents[1] / "benchmarks" / "sb3_train.py"
+    path = Path(__file__).resolve().parents[2] / "benchmarks" / "sb3_train.py"
     spec = importlib.util.spec_from_file_location("sb3_train", path)
     assert spec is not None and spec.loader is not None
     script = importlib.util.module_from_spec(spec)

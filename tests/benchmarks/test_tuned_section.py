@@ -11,7 +11,7 @@ import pytest
 
 from benchmarks import report, suites
 from benchmarks.tuned_section import own_knobs, tuned_section
-from tests.test_benchmarks import write_fake_run
+from tests.benchmarks.test_benchmarks import write_fake_run
 
 FLAGS = {
     "CBDQ": {"learning-rate": 0.0005, "hidden-sizes": [64, 64], "n-categories": 8},

@@ -27,7 +27,7 @@ pytest.importorskip("optuna", reason="optuna is not installed (pip install 'cbd-
 from benchmarks import run, suites  # noqa: E402
 from benchmarks.ray_backend import RAY_MISSING, SweepOptions, experiment_name  # noqa: E402
 
-REPO = Path(__file__).resolve().parent.parent
+REPO = Path(__file__).resolve().parents[2]
 IP = "127.0.0.2"  # loopback; Ray replaces 127.0.0.1 with the machine's outward address
 TINY = (
     "--learning-starts=100",

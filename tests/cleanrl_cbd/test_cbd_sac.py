@@ -21,7 +21,7 @@ import tyro
 from cbd_wrappers import BeliefStore
 from cbd_wrappers.preference import sample_squashed
 
-SCRIPT = Path(__file__).resolve().parents[1] / "cleanrl_cbd" / "cbd_sac_continuous.py"
+SCRIPT = Path(__file__).resolve().parents[2] / "cleanrl_cbd" / "cbd_sac_continuous.py"
 _spec = importlib.util.spec_from_file_location("cbd_sac_continuous", SCRIPT)
 assert _spec is not None and _spec.loader is not None
 sac = importlib.util.module_from_spec(_spec)
