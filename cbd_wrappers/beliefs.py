@@ -3,6 +3,17 @@
 Both keep O(K·A) sufficient statistics, take batched updates, and answer batched lookups with a
 gather.  Forgetting (``decay`` in (0, 1]) is applied once per observed pair, to every category,
 so a batch of B pairs gives exactly the same result as B single updates in a row.
+
+Crediting. ``update(categories, actions)`` counts every executed pair once: frequency crediting
+(Prop. 4.6, the default). ``update(categories, actions, weights=w)`` counts pair i ``w_i`` times
+(frequency weights, finite and ≥ 0): outcome crediting passes the weights of
+:class:`~cbd_wrappers.outcome.OutcomeCredit`, so the belief says what did better than usual in
+the category (Alg. 1 l. 11, "update P_k based on observed outcome"). Weights of exactly 1 give
+the frequency belief bit for bit, and ``weights=None`` runs the frequency code itself.
+
+Evidence. :meth:`FrequencyBelief.evidence` and :meth:`GaussianBelief.evidence` are the (K,)
+(weighted, forgotten) number of pairs behind each category's belief: the ``n_k`` of
+:func:`~cbd_wrappers.preference.evidence_beta`.
 """
 
 from __future__ import annotations
@@ -22,6 +33,18 @@ def _check_decay(decay: float) -> float:
     if not 0.0 < decay <= 1.0:
         raise ValueError(f"decay must be in (0, 1], got {decay}")
     return decay
+
+
+def _check_weights(weights: object, n: int) -> np.ndarray:
+    """Per-pair weights as a (n,) float64 array; a clear error (and nothing changed) otherwise."""
+    w = np.asarray(weights, dtype=np.float64)
+    if w.shape != (n,):
+        raise ValueError(f"weights must have one value per pair, shape ({n},), got {w.shape}")
+    if not np.isfinite(w).all():
+        raise ValueError("weights must be finite (no NaN or inf)")
+    if (w < 0).any():
+        raise ValueError(f"weights must be >= 0, got a minimum of {float(w.min())}")
+    return w
 
 
 def gaussian_posterior(
@@ -54,13 +77,20 @@ class FrequencyBelief:
     """Action frequencies per category with Dirichlet smoothing (Prop. 4.6).
 
     ``P_k(a) = (f_k(a) + α₀) / (Σ_b f_k(b) + A·α₀)``, so a category never seen is uniform and the
-    ratio is never 0/0.  ``f`` is an exponentially forgotten count when ``decay < 1``.
+    ratio is never 0/0.  ``f`` is an exponentially forgotten count when ``decay < 1``; with
+    ``weights`` it is the weighted count ``f_k(a) = Σ_i w_i·[k_i = k, a_i = a]`` (forgotten the
+    same way).
 
     Example:
         >>> b = FrequencyBelief(n_categories=2, n_actions=3, alpha0=1.0)
         >>> b.update(np.array([0, 0, 0]), np.array([2, 2, 1]))
         >>> b.prior(np.array([0, 1])).astype(float).round(3).tolist()
         [[0.167, 0.333, 0.5], [0.333, 0.333, 0.333]]
+        >>> b.update(np.array([1, 1]), np.array([0, 2]), weights=np.array([3.0, 0.0]))
+        >>> b.prior(np.array([1])).astype(float).round(3).tolist()  # (3+1, 0+1, 0+1) / 6
+        [[0.667, 0.167, 0.167]]
+        >>> b.evidence().tolist()
+        [3.0, 3.0]
     """
 
     def __init__(
@@ -75,7 +105,24 @@ class FrequencyBelief:
         self._table: np.ndarray | None = None
         self._rows: list[np.ndarray] | None = None
 
-    def update(self, categories: np.ndarray, actions: np.ndarray) -> None:
+    @property
+    def prior_pseudocount(self) -> float:
+        """A·α₀: the Dirichlet prior's weight in pairs (the evidence at which data and prior
+        weigh the same in ``P_k``)."""
+        return self.n_actions * self.alpha0
+
+    def update(
+        self, categories: np.ndarray, actions: np.ndarray, weights: np.ndarray | None = None
+    ) -> None:
+        """Credit B executed pairs (``categories`` and ``actions`` (B,), already validated).
+
+        ``weights`` (B,), finite and ≥ 0, counts pair i ``weights[i]`` times (outcome
+        crediting); ``None`` counts each once (frequency crediting). Bad weights raise
+        ``ValueError`` before anything changes.
+        """
+        if weights is not None:
+            self._update_weighted(categories, actions, _check_weights(weights, len(categories)))
+            return
         if self.decay != 1.0:
             self.counts *= self.decay ** len(categories)
         if len(categories) == 1:
@@ -88,6 +135,27 @@ class FrequencyBelief:
             )
         self._table = None
         self._rows = None
+
+    def _update_weighted(self, categories: np.ndarray, actions: np.ndarray, w: np.ndarray) -> None:
+        """:meth:`update` with pair i counted ``w[i]`` times; w = 1 is the frequency update bit
+        for bit (every product below is then a product by exactly 1.0)."""
+        if self.decay != 1.0:
+            self.counts *= self.decay ** len(categories)
+        if len(categories) == 1:
+            self.counts[categories[0], actions[0]] += w[0]
+        else:
+            flat = categories * self.n_actions + actions
+            w = _decay_weights(len(categories), self.decay) * w
+            self.counts += np.bincount(flat, weights=w, minlength=self.counts.size).reshape(
+                self.counts.shape
+            )
+        self._table = None
+        self._rows = None
+
+    def evidence(self) -> np.ndarray:
+        """(K,) float64 (weighted, forgotten) number of pairs credited to each category:
+        Σ_a f_k(a)."""
+        return self.counts.sum(axis=1)
 
     def table(self) -> np.ndarray:
         """(K, A) float32 prior for every category (cached until the next update)."""
@@ -143,12 +211,23 @@ class GaussianBelief:
     * the prior handed to algorithms: the posterior predictive ``N(μ_post, σ²_post + s²_k)``.
       A variance over the mean alone would shrink to zero and remove all exploration.
 
+    With ``weights`` (outcome crediting) the statistics are weighted: ``n_k = Σ w_i`` (the
+    weighted count in the precision of eq. 11), ``sum_k = Σ w_i·a_i`` (the weighted mean
+    ``x̄ = sum_k / n_k`` of eq. 10) and ``sum_sq_k = Σ w_i·a_i²``, so ``M2_k`` is the weighted sum
+    of squared deviations from the weighted mean and ``s²_k`` the weighted within-category
+    variance. These are frequency weights: a pair of weight 2 is the pair seen twice.
+
     Example:
         >>> b = GaussianBelief(n_categories=1, action_dim=1, prior_var=1.0, var_floor=1e-3)
         >>> b.update(np.array([0, 0]), np.array([[1.0], [2.0]]))
         >>> mean, var = b.prior(np.array([0]))
         >>> round(float(mean[0, 0]), 4), round(float(var[0, 0]), 4)
         (1.2, 0.7)
+        >>> w = GaussianBelief(n_categories=1, action_dim=1, prior_var=1.0, var_floor=1e-3)
+        >>> w.update(np.array([0, 0]), np.array([[1.0], [2.0]]), weights=np.array([1.0, 0.0]))
+        >>> mean, var = w.prior(np.array([0]))  # only the action 1.0 counts
+        >>> round(float(mean[0, 0]), 4), round(float(var[0, 0]), 4)
+        (0.6667, 0.8333)
     """
 
     def __init__(
@@ -178,7 +257,23 @@ class GaussianBelief:
         self._stacked: np.ndarray | None = None
         self._rows: list[np.ndarray] | None = None
 
-    def update(self, categories: np.ndarray, actions: np.ndarray) -> None:
+    @property
+    def prior_pseudocount(self) -> float:
+        """ν₀ (``prior_count``): the variance prior's weight in pairs."""
+        return self.prior_count
+
+    def update(
+        self, categories: np.ndarray, actions: np.ndarray, weights: np.ndarray | None = None
+    ) -> None:
+        """Credit B executed pairs: ``categories`` (B,) and pre-squash ``actions`` (B, D).
+
+        ``weights`` (B,), finite and ≥ 0, weighs pair i by ``weights[i]`` in every sufficient
+        statistic (outcome crediting); ``None`` weighs each by 1 (frequency crediting). Bad
+        weights raise ``ValueError`` before anything changes.
+        """
+        if weights is not None:
+            self._update_weighted(categories, actions, _check_weights(weights, len(categories)))
+            return
         if self.decay != 1.0:
             factor = self.decay ** len(categories)
             self.n *= factor
@@ -201,6 +296,35 @@ class GaussianBelief:
         self._table = None
         self._stacked = None
         self._rows = None
+
+    def _update_weighted(self, categories: np.ndarray, actions: np.ndarray, w: np.ndarray) -> None:
+        """:meth:`update` with pair i weighted by ``w[i]``; w = 1 is the unweighted update bit for
+        bit (every product below is then a product by exactly 1.0)."""
+        if self.decay != 1.0:
+            factor = self.decay ** len(categories)
+            self.n *= factor
+            self.sum *= factor
+            self.sum_sq *= factor
+        a = np.asarray(actions, dtype=np.float64)
+        if len(categories) == 1:
+            k, wk = categories[0], w[0]
+            self.n[k] += wk
+            self.sum[k] += wk * a[0]
+            self.sum_sq[k] += wk * (a[0] * a[0])
+        else:
+            w = _decay_weights(len(categories), self.decay) * w
+            onehot = np.zeros((len(categories), self.n_categories))
+            onehot[np.arange(len(categories)), categories] = w
+            self.n += onehot.sum(axis=0)
+            self.sum += onehot.T @ a
+            self.sum_sq += onehot.T @ (a * a)
+        self._table = None
+        self._stacked = None
+        self._rows = None
+
+    def evidence(self) -> np.ndarray:
+        """(K,) float64 (weighted, forgotten) number of pairs credited to each category, n_k."""
+        return self.n.copy()
 
     def within_variance(self) -> np.ndarray:
         """(K, D) s²_k: ``(ν₀·prior_var + M2_k) / (ν₀ + n_k)``, floored at ``var_floor``."""
