@@ -22,7 +22,7 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING
 
-from benchmarks.stats import HOLM_ALPHA, MIN_RUNS_FOR_CI, format_p
+from benchmarks.core.stats import HOLM_ALPHA, MIN_RUNS_FOR_CI, format_p
 from benchmarks.suites import Suite
 
 if TYPE_CHECKING:  # significance imports this module

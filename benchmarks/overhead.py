@@ -20,7 +20,7 @@ from __future__ import annotations
 import argparse
 import importlib
 import io
-import platform
+import os
 import re
 import subprocess
 import sys
@@ -38,6 +38,11 @@ import gymnasium as gym
 import numpy as np
 
 from cbd_wrappers import BeliefStore, CBDBeliefVectorWrapper, CBDBeliefWrapper
+
+if __package__ in (None, ""):
+    # Run by path (python benchmarks/overhead.py), and `benchmarks` is not an installed package.
+    sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+from benchmarks.core.provenance import machine_description  # noqa: E402
 
 
 def _steps_per_second(env, actions: np.ndarray, vector: bool) -> float:
@@ -352,20 +357,6 @@ def against(rev: str, chunks: int, steps: int, envs: tuple[str, ...]) -> None:
         print("\n(fastest chunk / median chunk)")
 
 
-def machine() -> str:
-    try:
-        lscpu = subprocess.run(["lscpu"], capture_output=True, text=True, check=False).stdout
-        model = next(
-            (line.split(":", 1)[1].strip() for line in lscpu.splitlines() if "Model name" in line),
-            platform.processor(),
-        )
-    except OSError:
-        model = platform.processor()
-    import os
-
-    return f"{model}, {os.cpu_count()} CPU cores, Python {platform.python_version()}"
-
-
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeats", type=int, default=5)
@@ -387,13 +378,13 @@ def main(argv: list[str] | None = None) -> None:
     )
     args = parser.parse_args(argv)
     if args.against:
-        print(f"Machine: {machine()}.\n")
+        print(f"Machine: {machine_description()}.\n")
         against(args.against, args.chunks, args.chunk_steps, tuple(args.envs))
         return
 
     print("# Overhead of cbd_wrappers\n")
     print(
-        f"Machine: {machine()}. Command: `python benchmarks/overhead.py"
+        f"Machine: {machine_description()}. Command: `python benchmarks/overhead.py"
         f"{' --soak' if args.soak else ''} --repeats {args.repeats}`.\n"
     )
     print("Store: 16 categories, warm-up 1,000, refit every 10,000 (fitted before timing).\n")

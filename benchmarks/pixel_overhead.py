@@ -22,7 +22,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from benchmarks.overhead import machine
+from benchmarks.core.provenance import machine_description
 from cbd_wrappers import BeliefStore
 from cleanrl_cbd.cbd_dqn import QNetwork
 
@@ -100,7 +100,7 @@ def main(argv: list[str] | None = None) -> int:
     torch.set_num_threads(args.threads)
     lookup, update = measure(args.batch, args.repeats, args.categories)
     ratio = lookup / update
-    print(f"Machine: {machine()}; torch {torch.__version__}, {args.threads} thread(s).")
+    print(f"Machine: {machine_description()}; {args.threads} thread(s).")
     print(
         f"Batch {args.batch} of 4x84x84 uint8 stacks, {args.categories} categories, "
         f"median of {args.repeats}:"

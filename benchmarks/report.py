@@ -34,8 +34,6 @@ import argparse
 import csv
 import math
 import os
-import platform
-import subprocess
 import sys
 from fractions import Fraction
 from typing import Any
@@ -44,6 +42,16 @@ import numpy as np
 
 from benchmarks import results_data
 from benchmarks.ablations import categories_section
+from benchmarks.core.provenance import machine_description
+from benchmarks.core.stats import (
+    DEFAULT_BOOTSTRAP_SEED,
+    DEFAULT_REPS,
+    MIN_RUNS_FOR_CI,
+    iqm,
+    poi_words,
+    probability_of_improvement,
+    stratified_bootstrap_ci,
+)
 from benchmarks.plots import plot_beliefs, plot_curves, plot_training_curves
 
 # The run data's names, where the scripts and tests have always found them.
@@ -60,15 +68,6 @@ from benchmarks.results_data import read_metrics as read_metrics
 from benchmarks.results_data import read_perf as read_perf
 from benchmarks.results_data import sample_std as sample_std
 from benchmarks.significance import Comparisons, family_tests, groups, holm_markdown
-from benchmarks.stats import (
-    DEFAULT_BOOTSTRAP_SEED,
-    DEFAULT_REPS,
-    MIN_RUNS_FOR_CI,
-    iqm,
-    poi_words,
-    probability_of_improvement,
-    stratified_bootstrap_ci,
-)
 from benchmarks.suites import TUNED_DIR, Suite, get_suite
 from benchmarks.tuned_section import tuned_section
 
@@ -221,19 +220,6 @@ def normalized(results: list[RunResult], envs: list[str], key: str, budgets) -> 
 
 
 # ---------------------------------------------------------------------------- report
-def machine_description() -> str:
-    """This machine, as the report names it where the runs record none."""
-    model = platform.processor() or "unknown CPU"
-    try:
-        out = subprocess.run(["lscpu"], capture_output=True, text=True, check=False).stdout
-        for line in out.splitlines():
-            if line.startswith("Model name:"):
-                model = line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return f"{os.cpu_count()} CPU cores ({model}), CPU-only torch"
-
-
 def machine_line(results: list[RunResult], fallback: str) -> str:
     """The machines the runs record (their ``provenance.json``), with how many runs ran on
     each; ``fallback`` (the machine that read the run folders) when any run records none.

@@ -2,10 +2,10 @@
 
 Each comparison of the report (the CBD variant against one other variant, on one environment
 and one score) gets an exact two-sided Mann–Whitney U test of the per-seed scores
-(:func:`benchmarks.stats.mann_whitney_p`). A *verdict family* is one question asked on one
+(:func:`benchmarks.core.stats.mann_whitney_p`). A *verdict family* is one question asked on one
 score: the CBD variant against its baselines (PROTOCOL.md's question 1), or against its
 ablations (question 2, for suites that have them), on the final score or on the AUC. Holm's
-step-down adjustment (:func:`benchmarks.stats.holm_adjust`) runs within each family, over every
+step-down adjustment (:func:`benchmarks.core.stats.holm_adjust`) runs within each family, over every
 (environment, variant) comparison it holds.
 
 The protocol's statistics were fixed before the runs and hold no multiple-comparison rule; these
@@ -29,7 +29,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 from benchmarks.ablations import ablation_names
-from benchmarks.stats import HOLM_ALPHA, format_p, holm_adjust, mann_whitney_p
+from benchmarks.core.stats import HOLM_ALPHA, format_p, holm_adjust, mann_whitney_p
 from benchmarks.suites import Suite
 
 SCORES = {"final": "final", "auc": "AUC"}

@@ -45,7 +45,7 @@ import numpy as np
 
 from benchmarks.core.paths import REPO_ROOT
 from benchmarks.core.provenance import code_version, machine
-from benchmarks.stats import MIN_RUNS_FOR_CI, bootstrap_ci
+from benchmarks.core.stats import MIN_RUNS_FOR_CI, bootstrap_ci
 
 Impl = Literal["cbd", "off", "sb3", "cleanrl"]
 CLEANRL_RUN = os.path.normpath(
@@ -616,7 +616,7 @@ def _ratio_of_medians(a: Any, b: Any, axis: int = -1) -> Any:
 def rounds_ci(
     statistic: Any, *samples: Sequence[float], paired: bool = False
 ) -> tuple[float, float] | None:
-    """The 95% CI of ``statistic`` over the rounds (:func:`benchmarks.stats.bootstrap_ci`);
+    """The 95% CI of ``statistic`` over the rounds (:func:`benchmarks.core.stats.bootstrap_ci`);
     None below ``MIN_RUNS_FOR_CI`` rounds (no interval is printed as if it meant 95%)."""
     if len(samples[0]) < MIN_RUNS_FOR_CI:
         return None

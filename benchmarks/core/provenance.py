@@ -92,6 +92,22 @@ def machine() -> dict[str, Any]:
     }
 
 
+def machine_description(record: dict[str, Any] | None = None) -> str:
+    """A machine in one line, as reports and the overhead benchmarks name it: cores, CPU model,
+    Python and torch (whose version says whether it is a CPU-only build).
+
+    Example:
+        >>> machine_description({"nproc": 2, "cpu_model": "AMD EPYC 7B13", "python": "3.12.3",
+        ...                      "torch": "2.5.1+cpu"})
+        '2 CPU cores (AMD EPYC 7B13), Python 3.12.3, torch 2.5.1+cpu'
+    """
+    m = machine() if record is None else record
+    return (
+        f"{m.get('nproc', '?')} CPU cores ({m.get('cpu_model', 'unknown CPU')}), "
+        f"Python {m.get('python', '?')}, torch {m.get('torch', '?')}"
+    )
+
+
 def relative_command(command: Sequence[str], root: str = REPO_ROOT) -> str:
     """``command`` as a user would type it in ``root``: this interpreter as ``python`` and paths
     under ``root`` relative to it.

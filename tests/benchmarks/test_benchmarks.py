@@ -13,7 +13,8 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
-from benchmarks import plots, report, run, stats, suites
+from benchmarks import plots, report, run, suites
+from benchmarks.core import stats
 from benchmarks.suites import EnvSpec, Suite, Variant
 from cbd_wrappers import BeliefStore
 

@@ -1,5 +1,5 @@
 """The report's tests beside P(improvement): exact Mann–Whitney U p-values, Holm's step-down
-adjustment, and the verdict families they are adjusted in (benchmarks/stats.py,
+adjustment, and the verdict families they are adjusted in (benchmarks/core/stats.py,
 benchmarks/significance.py)."""
 
 from __future__ import annotations
@@ -11,7 +11,8 @@ import math
 import numpy as np
 import pytest
 
-from benchmarks import significance, stats, suites
+from benchmarks import significance, suites
+from benchmarks.core import stats
 
 
 def test_holm_by_hand() -> None:
