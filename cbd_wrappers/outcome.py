@@ -488,8 +488,6 @@ class OutcomeCredit:
                 f"baseline), got w_min={w_min}, w_max={w_max}"
             )
         self.normalize = bool(normalize)
-        self._log_min = math.log(self.w_min) if self.w_min > 0.0 else -math.inf
-        self._log_max = math.log(self.w_max)
         k = self.n_categories
         self._state = _BaselineState(np.zeros(k), np.ones(k), 0.0, 1.0)
 
@@ -537,7 +535,8 @@ class OutcomeCredit:
             sq_power = sq_power * keep ** len(k)
             s = math.sqrt(sq / (1.0 - sq_power))
             z = advantage / s if s > 0.0 else np.zeros_like(advantage)
-        weights = np.exp(np.clip(z / self.temperature, self._log_min, self._log_max))
+        # exp below its overflow (e^700 ≈ 1e304), then the clip: w_min and w_max exactly.
+        weights = np.clip(np.exp(np.minimum(z / self.temperature, 700.0)), self.w_min, self.w_max)
         return weights, _BaselineState(mean, power, sq, sq_power)
 
     def weights(self, categories: Any, returns: Any) -> np.ndarray:
