@@ -10,7 +10,7 @@ from typing import Any
 
 import numpy as np
 
-from benchmarks.results_data import RunResult
+from benchmarks.run_folders import RunResult
 from benchmarks.suites import Suite
 
 

@@ -53,20 +53,20 @@ from benchmarks.core.stats import (
     stratified_bootstrap_ci,
 )
 from benchmarks.plots import plot_beliefs, plot_curves, plot_training_curves
+from benchmarks.results_data import collect as collect
 
 # The run data's names, where the scripts and tests have always found them.
-from benchmarks.results_data import EVAL_KEY as EVAL_KEY
-from benchmarks.results_data import PERF_PREFIX as PERF_PREFIX
-from benchmarks.results_data import SPS_KEY as SPS_KEY
-from benchmarks.results_data import STAGE_FRACTION as STAGE_FRACTION
-from benchmarks.results_data import TRAIN_KEY as TRAIN_KEY
-from benchmarks.results_data import RunResult as RunResult
-from benchmarks.results_data import collect as collect
-from benchmarks.results_data import load_run as load_run
-from benchmarks.results_data import mean_or_nan as mean_or_nan
-from benchmarks.results_data import read_metrics as read_metrics
-from benchmarks.results_data import read_perf as read_perf
-from benchmarks.results_data import sample_std as sample_std
+from benchmarks.run_folders import EVAL_KEY as EVAL_KEY
+from benchmarks.run_folders import PERF_PREFIX as PERF_PREFIX
+from benchmarks.run_folders import SPS_KEY as SPS_KEY
+from benchmarks.run_folders import STAGE_FRACTION as STAGE_FRACTION
+from benchmarks.run_folders import TRAIN_KEY as TRAIN_KEY
+from benchmarks.run_folders import RunResult as RunResult
+from benchmarks.run_folders import load_run as load_run
+from benchmarks.run_folders import mean_or_nan as mean_or_nan
+from benchmarks.run_folders import read_metrics as read_metrics
+from benchmarks.run_folders import read_perf as read_perf
+from benchmarks.run_folders import sample_std as sample_std
 from benchmarks.significance import Comparisons, family_tests, groups, holm_markdown
 from benchmarks.suites import TUNED_DIR, Suite, get_suite
 from benchmarks.tuned_section import tuned_section

@@ -46,20 +46,13 @@ import json
 import math
 import os
 from collections.abc import Iterable
-from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
 from benchmarks.core.paths import REPO_ROOT
+from benchmarks.run_folders import RunResult, load_run, read_done, read_json
 from benchmarks.suites import Suite
-
-EVAL_KEY = "eval/episodic_return"
-SPS_KEY = "charts/SPS"
-TRAIN_KEY = "charts/episodic_return"
-PERF_PREFIX = "perf/"
-# The early window is the first STAGE_FRACTION of the budget, the late one the last.
-STAGE_FRACTION = 1.0 / 3.0
 
 FORMAT = "cbd-rl-results"
 FORMAT_VERSION = 1
@@ -75,146 +68,7 @@ class PublishedDataError(RuntimeError):
     """Published data that cannot be read back, or run folders that contradict it."""
 
 
-@dataclass
-class RunResult:
-    """What the report needs from one run: its curves, SPS and timings, and (in ``record``) the
-    manifest entry that describes it (config, command, provenance, file hashes, beliefs).
-
-    Example:
-        >>> r = RunResult("E", "V", 0, "", np.array([10, 20]), np.array([2.0, 4.0]), 1.0, True)
-        >>> r.final, r.auc(20)
-        (4.0, 2.5)
-    """
-
-    env_id: str
-    variant: str
-    seed: int
-    run_dir: str
-    eval_steps: np.ndarray
-    eval_returns: np.ndarray
-    sps: float
-    done: bool
-    command: list[str] = field(default_factory=list)
-    train_steps: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
-    train_returns: np.ndarray = field(default_factory=lambda: np.zeros(0))
-    perf: dict[str, float] = field(default_factory=dict)
-    record: dict[str, Any] = field(default_factory=dict)
-
-    @property
-    def key(self) -> tuple[str, str, int]:
-        """(env, variant, seed): one cell of a suite."""
-        return (self.env_id, self.variant, self.seed)
-
-    @property
-    def final(self) -> float:
-        return float(self.eval_returns[-1]) if len(self.eval_returns) else math.nan
-
-    def auc(self, budget: int) -> float:
-        """Mean eval return over training: the trapezoidal area under the eval curve / budget.
-
-        The curve starts at the first evaluation; it is held flat back to step 0.
-        """
-        if not len(self.eval_returns):
-            return math.nan
-        steps = np.concatenate([[0.0], self.eval_steps.astype(float)])
-        returns = np.concatenate([[self.eval_returns[0]], self.eval_returns])
-        area = np.sum(np.diff(steps) * (returns[1:] + returns[:-1]) / 2.0)
-        return float(area / max(steps[-1], 1.0))
-
-    def early_returns(self, budget: int) -> np.ndarray:
-        """Returns of the training episodes that end at or before ``STAGE_FRACTION * budget``."""
-        return self.train_returns[self.train_steps <= STAGE_FRACTION * budget]
-
-    def late_returns(self, budget: int) -> np.ndarray:
-        """Returns of the training episodes that end after ``(1 - STAGE_FRACTION) * budget``."""
-        return self.train_returns[self.train_steps > (1.0 - STAGE_FRACTION) * budget]
-
-    def early_auc(self, budget: int) -> float:
-        """Mean training-episode return in the early window; NaN without episodes there."""
-        return mean_or_nan(self.early_returns(budget))
-
-    def late_mean(self, budget: int) -> float:
-        """Mean training-episode return in the late window; NaN without episodes there."""
-        return mean_or_nan(self.late_returns(budget))
-
-    def late_std(self, budget: int) -> float:
-        """Std (ddof=1) of the training-episode returns in the late window."""
-        return sample_std(self.late_returns(budget))
-
-
-def mean_or_nan(values: np.ndarray) -> float:
-    """The mean, or NaN for no values (rather than numpy's warning)."""
-    return float(np.mean(values)) if len(values) else math.nan
-
-
-def sample_std(values: np.ndarray) -> float:
-    """Std with ddof=1; NaN for fewer than two values, which say nothing about spread."""
-    return float(np.std(values, ddof=1)) if len(values) >= 2 else math.nan
-
-
 # ---------------------------------------------------------------------------- run folders
-
-
-def read_perf(records: list[dict[str, Any]]) -> dict[str, float]:
-    """Seconds per section from the last record with ``perf/<section>_s`` keys."""
-    for record in reversed(records):
-        perf = {
-            key[len(PERF_PREFIX) :].removesuffix("_s"): float(value)
-            for key, value in record.items()
-            if key.startswith(PERF_PREFIX)
-        }
-        if perf:
-            return perf
-    return {}
-
-
-def read_metrics(path: str) -> list[dict[str, Any]]:
-    """The JSON records of a ``metrics.jsonl``; a torn last line (a killed run) is ignored."""
-    records = []
-    with open(path, encoding="utf-8") as fh:
-        for line in fh:
-            line = line.strip()
-            if not line:
-                continue
-            try:
-                records.append(json.loads(line))
-            except json.JSONDecodeError:
-                continue
-    return records
-
-
-def _read_json(path: str) -> Any:
-    """A JSON file's content; None when it is missing."""
-    if not os.path.exists(path):
-        return None
-    with open(path, encoding="utf-8") as fh:
-        return json.load(fh)
-
-
-def load_run(run_dir: str, env_id: str, variant: str, seed: int) -> RunResult | None:
-    """The curves, SPS and timings of one run folder; None without a ``metrics.jsonl``."""
-    path = os.path.join(run_dir, "metrics.jsonl")
-    if not os.path.exists(path):
-        return None
-    records = read_metrics(path)
-    evals = [(r["step"], r[EVAL_KEY]) for r in records if EVAL_KEY in r]
-    episodes = [(r["step"], r[TRAIN_KEY]) for r in records if TRAIN_KEY in r and "step" in r]
-    sps = [r[SPS_KEY] for r in records if SPS_KEY in r]
-    command_file = _read_json(os.path.join(run_dir, "command.json")) or {}
-    return RunResult(
-        env_id=env_id,
-        variant=variant,
-        seed=seed,
-        run_dir=run_dir,
-        eval_steps=np.array([s for s, _ in evals], dtype=np.int64),
-        eval_returns=np.array([v for _, v in evals], dtype=np.float64),
-        sps=float(sps[-1]) if sps else math.nan,
-        done=os.path.exists(os.path.join(run_dir, "DONE")) or any(r.get("final") for r in records),
-        command=list(command_file.get("command", [])),
-        train_steps=np.array([s for s, _ in episodes], dtype=np.int64),
-        train_returns=np.array([v for _, v in episodes], dtype=np.float64),
-        perf=read_perf(records),
-    )
 
 
 def shown_dir(path: str) -> str:
@@ -245,23 +99,10 @@ def file_hashes(run_dir: str) -> dict[str, dict[str, Any]]:
     return dict(sorted(found.items()))
 
 
-def read_done(run_dir: str) -> Any:
-    """The ``DONE`` marker's summary: its JSON, its text where it is not JSON, None if absent."""
-    path = os.path.join(run_dir, "DONE")
-    if not os.path.exists(path):
-        return None
-    with open(path, encoding="utf-8") as fh:
-        text = fh.read()
-    try:
-        return json.loads(text)
-    except json.JSONDecodeError:
-        return text.strip()
-
-
 def run_provenance(run_dir: str, config: dict[str, Any] | None) -> dict[str, Any]:
     """What the folder says the run ran on: ``provenance.json`` (and any resume's), else the
     commit and versions its ``config.json`` holds, and "not recorded" for what it does not."""
-    recorded = _read_json(os.path.join(run_dir, "provenance.json"))
+    recorded = read_json(os.path.join(run_dir, "provenance.json"))
     resumes = sorted(name for name in os.listdir(run_dir) if name.startswith("provenance-resume-"))
     if recorded is not None:
         out = {"source": "provenance.json", **recorded}
@@ -276,7 +117,7 @@ def run_provenance(run_dir: str, config: dict[str, Any] | None) -> dict[str, Any
             + ("" if "code" in config else " and no commit"),
         }
     if resumes:
-        out["resumes"] = [_read_json(os.path.join(run_dir, name)) for name in resumes]
+        out["resumes"] = [read_json(os.path.join(run_dir, name)) for name in resumes]
     return out
 
 
@@ -321,7 +162,7 @@ def _number(value: float) -> float | None:
 def describe_run(result: RunResult) -> dict[str, Any]:
     """The manifest's entry of a run read from its folder (its curves go to curves.csv.gz)."""
     run_dir = result.run_dir
-    config = _read_json(os.path.join(run_dir, "config.json"))
+    config = read_json(os.path.join(run_dir, "config.json"))
     beliefs = os.path.join(run_dir, "beliefs.npz")
     return {
         "env": result.env_id,
@@ -335,7 +176,7 @@ def describe_run(result: RunResult) -> dict[str, Any]:
         "n_eval": len(result.eval_returns),
         "n_train": len(result.train_returns),
         "config": config,
-        "command": _read_json(os.path.join(run_dir, "command.json")),
+        "command": read_json(os.path.join(run_dir, "command.json")),
         "provenance": run_provenance(run_dir, config),
         "files": file_hashes(run_dir),
         "beliefs": belief_summary(beliefs) if os.path.exists(beliefs) else None,
@@ -446,7 +287,7 @@ def has_published(data_dir: str) -> bool:
 
 def read_manifest(data_dir: str) -> dict[str, Any]:
     """The manifest in ``data_dir``, checked to be of the format this code reads."""
-    manifest = _read_json(os.path.join(data_dir, MANIFEST))
+    manifest = read_json(os.path.join(data_dir, MANIFEST))
     if manifest is None:
         raise PublishedDataError(f"no {MANIFEST} in {data_dir}")
     if manifest.get("format") != FORMAT or manifest.get("version") != FORMAT_VERSION:

@@ -36,6 +36,7 @@ from typing import Any
 from benchmarks.core.provenance import code_version
 from benchmarks.report import load_run
 from benchmarks.run import Job, run_job
+from benchmarks.spaces import SPACES, Config, suggest
 from benchmarks.suites import (
     TUNED_DIR,
     EnvSpec,
@@ -51,8 +52,6 @@ TUNING_SEEDS = tuple(range(100, 110))
 SAMPLER_SEED = 20240
 DEFAULT_STORAGE = f"sqlite:///{TUNED_DIR}/studies.db"
 DEFAULT_RUNS_DIR = "benchmarks/runs/tune"
-Config = dict[str, Any]
-Space = Callable[[Any], Config]
 Runner = Callable[[Job], dict[str, Any]]
 
 
@@ -76,84 +75,6 @@ PLANS: dict[str, TuningPlan] = {
     "fair-classic": TuningPlan("fair-classic", 16, (100, 101, 102), 5, eval_episodes=10),
     "fair-mujoco": TuningPlan("fair-mujoco", 8, (100, 101), 4, 50_000, 10_000, eval_episodes=5),
 }
-
-
-# ---------------------------------------------------------------------------- search spaces
-def dqn_shared(trial: Any) -> Config:
-    """The search space every DQN-family variant shares (PROTOCOL.md), as script flags."""
-    train_frequency = trial.suggest_categorical("train_frequency", [4, 16, 64, 256])
-    replay_ratio = trial.suggest_categorical("replay_ratio", [0.125, 0.25, 0.5])
-    hidden = trial.suggest_categorical("hidden", [64, 128, 256])
-    return {
-        "learning-rate": trial.suggest_float("learning_rate", 1e-4, 3e-3, log=True),
-        "batch-size": trial.suggest_categorical("batch_size", [32, 64, 128, 256]),
-        "hidden-sizes": [hidden, hidden],
-        "train-frequency": train_frequency,
-        "gradient-steps": max(1, round(train_frequency * replay_ratio)),
-        "target-network-frequency": trial.suggest_categorical("target_network", [32, 128, 512]),
-        "exploration-fraction": trial.suggest_float("exploration_fraction", 0.05, 0.5),
-        "end-e": trial.suggest_float("end_e", 0.01, 0.1),
-        "anneal-lr": trial.suggest_categorical("anneal_lr", [False, True]),
-    }
-
-
-def softmax_temperature(trial: Any) -> Config:
-    """A softmax target's temperature: start log-uniform in [0.01, 1], final = start / 10."""
-    start = trial.suggest_float("temperature_start", 0.01, 1.0, log=True)
-    return {"temperature-start": start, "temperature-final": start / 10.0}
-
-
-def cbdq_knobs(trial: Any) -> Config:
-    """CBDQ's own knobs: β limit and schedule length, categories, smoothing (and temperature)."""
-    config: Config = {
-        "beta-final": trial.suggest_float("beta_final", 0.01, 0.9),
-        "beta-fraction": trial.suggest_float("beta_fraction", 0.1, 1.0),
-        "n-categories": trial.suggest_categorical("n_categories", [4, 8, 16, 32]),
-        "smoothing": trial.suggest_categorical("smoothing", ["max", "softmax"]),
-    }
-    if config["smoothing"] == "softmax":
-        config.update(softmax_temperature(trial))
-    return config
-
-
-def sac_shared(trial: Any) -> Config:
-    """The search space SAC and CBDSAC share (PROTOCOL.md)."""
-    return {
-        "policy-lr": trial.suggest_float("policy_lr", 1e-4, 1e-3, log=True),
-        "q-lr": trial.suggest_float("q_lr", 3e-4, 3e-3, log=True),
-        "tau": trial.suggest_categorical("tau", [0.005, 0.01, 0.02]),
-        "batch-size": trial.suggest_categorical("batch_size", [128, 256]),
-    }
-
-
-def cbdsac_knobs(trial: Any) -> Config:
-    """CBDSAC's own knobs: β limit and schedule length, categories."""
-    return {
-        "beta-final": trial.suggest_float("beta_final", 0.01, 0.5),
-        "beta-fraction": trial.suggest_float("beta_fraction", 0.1, 1.0),
-        "n-categories": trial.suggest_categorical("n_categories", [4, 8, 16, 32]),
-    }
-
-
-def _none(trial: Any) -> Config:
-    return {}
-
-
-# variant -> (shared space, own knobs); the shared space is the same function for a domain.
-SPACES: dict[str, tuple[Space, Space]] = {
-    "DQN": (dqn_shared, _none),
-    "Double DQN": (dqn_shared, _none),
-    "Expected SARSA": (dqn_shared, softmax_temperature),
-    "CBDQ": (dqn_shared, cbdq_knobs),
-    "SAC": (sac_shared, _none),
-    "CBDSAC": (sac_shared, cbdsac_knobs),
-}
-
-
-def suggest(trial: Any, variant: str) -> Config:
-    """The trial's configuration of ``variant``: the shared space, then the variant's knobs."""
-    shared, own = SPACES[variant]
-    return {**shared(trial), **own(trial)}
 
 
 # ---------------------------------------------------------------------------- one trial

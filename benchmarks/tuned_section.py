@@ -16,6 +16,7 @@ import os
 import shlex
 from typing import Any
 
+from benchmarks.spaces import own_knobs
 from benchmarks.suites import (
     TUNED_DIR,
     Run,
@@ -24,37 +25,6 @@ from benchmarks.suites import (
     load_tuned,
     resolve_tuned,
 )
-
-
-class _NameRecorder:
-    """A stand-in for an Optuna trial that records the names a search space asks for.
-
-    Categorical choices take their last option, so a space's conditional knobs (CBDQ's softmax
-    temperature) are asked for too."""
-
-    def __init__(self) -> None:
-        self.names: list[str] = []
-
-    def suggest_float(self, name: str, low: float, high: float, **_: Any) -> float:
-        self.names.append(name)
-        return low
-
-    def suggest_int(self, name: str, low: int, high: int, **_: Any) -> int:
-        self.names.append(name)
-        return low
-
-    def suggest_categorical(self, name: str, choices: Any) -> Any:
-        self.names.append(name)
-        return list(choices)[-1]
-
-
-def own_knobs(variant: str) -> list[str]:
-    """The names of the tuned ``variant``'s own knobs: searched on top of the shared space."""
-    from benchmarks.tune import SPACES  # tune imports the report: import it when called
-
-    recorder = _NameRecorder()
-    SPACES[variant][1](recorder)
-    return recorder.names
 
 
 def _config_cell(flags: dict[str, Any]) -> str:

@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 
 from benchmarks import report, results_data, suites
+from benchmarks.run_folders import RunResult
 from benchmarks.suites import EnvSpec, Suite, Variant
 from cbd_wrappers import BeliefStore
 from tests.benchmarks.test_benchmarks import write_fake_run
@@ -272,9 +273,9 @@ def test_from_data_without_data_is_a_clear_error(
 
 
 def test_the_machine_line_comes_from_the_runs_provenance() -> None:
-    def run(source: str, cpu: str = "CPU A") -> results_data.RunResult:
+    def run(source: str, cpu: str = "CPU A") -> RunResult:
         prov = {"source": source, "nproc": 2, "cpu_model": cpu, "torch": "2.5"}
-        return results_data.RunResult(
+        return RunResult(
             "E", "V", 0, "", np.zeros(0), np.zeros(0), 1.0, True, record={"provenance": prov}
         )
 

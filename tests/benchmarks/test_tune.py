@@ -11,7 +11,7 @@ import pytest
 optuna = pytest.importorskip("optuna")
 
 from benchmarks import run as runner  # noqa: E402
-from benchmarks import suites, tune  # noqa: E402
+from benchmarks import spaces, suites, tune  # noqa: E402
 
 TINY = ["--seed", "100", "--total-timesteps", "300", "--eval-every", "60", "--eval-episodes", "1"]
 
@@ -82,7 +82,7 @@ def test_interrupted_trial_is_failed_uncounted_and_requeued(tmp_path) -> None:
     settings = tune.StudySettings("CartPole-v1", "DQN", "fair-classic", (100,), 300, 60, 1, 5)
     study = tune.open_study(settings, storage)
     trial = study.ask()
-    tune.suggest(trial, "DQN")  # a session dies here, the trial left RUNNING
+    spaces.suggest(trial, "DQN")  # a session dies here, the trial left RUNNING
     params = dict(trial.params)
     study = tune.open_study(settings, storage)
     states = [t.state for t in study.trials]
@@ -93,18 +93,18 @@ def test_interrupted_trial_is_failed_uncounted_and_requeued(tmp_path) -> None:
 
 
 def test_search_spaces_are_shared_and_never_set_identity_flags() -> None:
-    for variant in tune.SPACES:
+    for variant in spaces.SPACES:
         study = optuna.create_study(sampler=optuna.samplers.RandomSampler(seed=0))
         suite = tune.find_suite(
             "CartPole-v1" if variant not in ("SAC", "CBDSAC") else "Hopper-v5", variant
         )
         identity = {a[2:] for a in suite.variant(variant).args if a.startswith("--")}
         for _ in range(20):
-            flags = tune.suggest(study.ask(), variant)
+            flags = spaces.suggest(study.ask(), variant)
             assert not identity & set(flags), (variant, flags)
-    dqn_family = {v: s for v, (s, _) in tune.SPACES.items() if v not in ("SAC", "CBDSAC")}
-    assert set(dqn_family.values()) == {tune.dqn_shared}
-    assert tune.SPACES["SAC"][0] is tune.SPACES["CBDSAC"][0]
+    dqn_family = {v: s for v, (s, _) in spaces.SPACES.items() if v not in ("SAC", "CBDSAC")}
+    assert set(dqn_family.values()) == {spaces.dqn_shared}
+    assert spaces.SPACES["SAC"][0] is spaces.SPACES["CBDSAC"][0]
 
 
 def write_tuned(root, env_id: str, variant: str, flags: dict) -> None:
@@ -155,7 +155,7 @@ def test_fair_suites_follow_the_protocol() -> None:
             every = int(env.args[env.args.index("--eval-every") + 1])
             assert env.total_timesteps // every >= 5  # an AUC rests on >= 5 evaluations
         for variant in suite.variants:
-            assert variant.tuned_from in tune.SPACES
+            assert variant.tuned_from in spaces.SPACES
     for plan in tune.PLANS.values():
         tune.check_seeds(plan.seeds)
         budget = plan.total_timesteps or suites.get_suite(plan.suite).envs[0].total_timesteps

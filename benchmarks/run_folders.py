@@ -1,0 +1,187 @@
+"""A run folder as data: :class:`RunResult` (the curves, SPS and timings of one run) and the
+readers that fill it from ``<run dir>/metrics.jsonl`` and the files beside it.
+
+A run folder holds ``metrics.jsonl`` (one JSON record per line: ``step`` and TensorBoard keys such
+as :data:`EVAL_KEY`, :data:`TRAIN_KEY`, :data:`SPS_KEY` and ``perf/<section>_s`` timings),
+``config.json``, ``command.json`` (written by the runner), ``DONE`` once the run has finished, and
+``provenance.json``. Training, tuning, the backends and the reports all read runs through here.
+
+Example:
+    >>> import tempfile
+    >>> run_dir = tempfile.mkdtemp()
+    >>> with open(os.path.join(run_dir, "metrics.jsonl"), "w") as fh:
+    ...     _ = fh.write('{"step": 50, "eval/episodic_return": 8.0}\\n')
+    ...     _ = fh.write('{"step": 100, "eval/episodic_return": 10.0, "final": true}\\n')
+    >>> run = load_run(run_dir, "CartPole-v1", "DQN", 0)
+    >>> run.final, run.done
+    (10.0, True)
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+EVAL_KEY = "eval/episodic_return"
+SPS_KEY = "charts/SPS"
+TRAIN_KEY = "charts/episodic_return"
+PERF_PREFIX = "perf/"
+# The early window is the first STAGE_FRACTION of the budget, the late one the last.
+STAGE_FRACTION = 1.0 / 3.0
+
+
+@dataclass
+class RunResult:
+    """What the report needs from one run: its curves, SPS and timings, and (in ``record``) the
+    manifest entry that describes it (config, command, provenance, file hashes, beliefs).
+
+    Example:
+        >>> r = RunResult("E", "V", 0, "", np.array([10, 20]), np.array([2.0, 4.0]), 1.0, True)
+        >>> r.final, r.auc(20)
+        (4.0, 2.5)
+    """
+
+    env_id: str
+    variant: str
+    seed: int
+    run_dir: str
+    eval_steps: np.ndarray
+    eval_returns: np.ndarray
+    sps: float
+    done: bool
+    command: list[str] = field(default_factory=list)
+    train_steps: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+    train_returns: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    perf: dict[str, float] = field(default_factory=dict)
+    record: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def key(self) -> tuple[str, str, int]:
+        """(env, variant, seed): one cell of a suite."""
+        return (self.env_id, self.variant, self.seed)
+
+    @property
+    def final(self) -> float:
+        return float(self.eval_returns[-1]) if len(self.eval_returns) else math.nan
+
+    def auc(self, budget: int) -> float:
+        """Mean eval return over training: the trapezoidal area under the eval curve / budget.
+
+        The curve starts at the first evaluation; it is held flat back to step 0.
+        """
+        if not len(self.eval_returns):
+            return math.nan
+        steps = np.concatenate([[0.0], self.eval_steps.astype(float)])
+        returns = np.concatenate([[self.eval_returns[0]], self.eval_returns])
+        area = np.sum(np.diff(steps) * (returns[1:] + returns[:-1]) / 2.0)
+        return float(area / max(steps[-1], 1.0))
+
+    def early_returns(self, budget: int) -> np.ndarray:
+        """Returns of the training episodes that end at or before ``STAGE_FRACTION * budget``."""
+        return self.train_returns[self.train_steps <= STAGE_FRACTION * budget]
+
+    def late_returns(self, budget: int) -> np.ndarray:
+        """Returns of the training episodes that end after ``(1 - STAGE_FRACTION) * budget``."""
+        return self.train_returns[self.train_steps > (1.0 - STAGE_FRACTION) * budget]
+
+    def early_auc(self, budget: int) -> float:
+        """Mean training-episode return in the early window; NaN without episodes there."""
+        return mean_or_nan(self.early_returns(budget))
+
+    def late_mean(self, budget: int) -> float:
+        """Mean training-episode return in the late window; NaN without episodes there."""
+        return mean_or_nan(self.late_returns(budget))
+
+    def late_std(self, budget: int) -> float:
+        """Std (ddof=1) of the training-episode returns in the late window."""
+        return sample_std(self.late_returns(budget))
+
+
+def mean_or_nan(values: np.ndarray) -> float:
+    """The mean, or NaN for no values (rather than numpy's warning)."""
+    return float(np.mean(values)) if len(values) else math.nan
+
+
+def sample_std(values: np.ndarray) -> float:
+    """Std with ddof=1; NaN for fewer than two values, which say nothing about spread."""
+    return float(np.std(values, ddof=1)) if len(values) >= 2 else math.nan
+
+
+def read_perf(records: list[dict[str, Any]]) -> dict[str, float]:
+    """Seconds per section from the last record with ``perf/<section>_s`` keys."""
+    for record in reversed(records):
+        perf = {
+            key[len(PERF_PREFIX) :].removesuffix("_s"): float(value)
+            for key, value in record.items()
+            if key.startswith(PERF_PREFIX)
+        }
+        if perf:
+            return perf
+    return {}
+
+
+def read_metrics(path: str) -> list[dict[str, Any]]:
+    """The JSON records of a ``metrics.jsonl``; a torn last line (a killed run) is ignored."""
+    records = []
+    with open(path, encoding="utf-8") as fh:
+        for line in fh:
+            line = line.strip()
+            if not line:
+                continue
+            try:
+                records.append(json.loads(line))
+            except json.JSONDecodeError:
+                continue
+    return records
+
+
+def read_json(path: str) -> Any:
+    """A JSON file's content; None when it is missing."""
+    if not os.path.exists(path):
+        return None
+    with open(path, encoding="utf-8") as fh:
+        return json.load(fh)
+
+
+def load_run(run_dir: str, env_id: str, variant: str, seed: int) -> RunResult | None:
+    """The curves, SPS and timings of one run folder; None without a ``metrics.jsonl``."""
+    path = os.path.join(run_dir, "metrics.jsonl")
+    if not os.path.exists(path):
+        return None
+    records = read_metrics(path)
+    evals = [(r["step"], r[EVAL_KEY]) for r in records if EVAL_KEY in r]
+    episodes = [(r["step"], r[TRAIN_KEY]) for r in records if TRAIN_KEY in r and "step" in r]
+    sps = [r[SPS_KEY] for r in records if SPS_KEY in r]
+    command_file = read_json(os.path.join(run_dir, "command.json")) or {}
+    return RunResult(
+        env_id=env_id,
+        variant=variant,
+        seed=seed,
+        run_dir=run_dir,
+        eval_steps=np.array([s for s, _ in evals], dtype=np.int64),
+        eval_returns=np.array([v for _, v in evals], dtype=np.float64),
+        sps=float(sps[-1]) if sps else math.nan,
+        done=os.path.exists(os.path.join(run_dir, "DONE")) or any(r.get("final") for r in records),
+        command=list(command_file.get("command", [])),
+        train_steps=np.array([s for s, _ in episodes], dtype=np.int64),
+        train_returns=np.array([v for _, v in episodes], dtype=np.float64),
+        perf=read_perf(records),
+    )
+
+
+def read_done(run_dir: str) -> Any:
+    """The ``DONE`` marker's summary: its JSON, its text where it is not JSON, None if absent."""
+    path = os.path.join(run_dir, "DONE")
+    if not os.path.exists(path):
+        return None
+    with open(path, encoding="utf-8") as fh:
+        text = fh.read()
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError:
+        return text.strip()
