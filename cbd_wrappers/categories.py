@@ -488,8 +488,8 @@ class ConceptualCategories:
     def load_state_dict(self, state: dict[str, np.ndarray], payload: Any = None) -> None:
         """Restore :meth:`state_dict`; ``payload`` is what was held with the warm-up rows.
 
-        A file of format 1 held raw observations in ``pending`` and no ``ring_k``: the rows are
-        passed through the featuriser's stateless part and the ring is assigned to the centroids.
+        A state without ``ring`` (and ``ring_k``) starts with an empty ring: the statistics are
+        zeros and the next refit steps on the observations credited after the load only.
         """
         counts = np.asarray(state["counts"])
         if counts.shape != (self.n_categories,) or (counts < 0).any():
@@ -500,30 +500,30 @@ class ConceptualCategories:
             raise ValueError(
                 f"ring buffer has shape {ring.shape}, expected ({self.buffer_size}, d)"
             )
+        ring_k = np.zeros(self.buffer_size, dtype=np.int64)
+        if ring is not None:
+            ring_k = np.array(state["ring_k"], dtype=np.int64)
+            if (
+                ring_k.shape != (self.buffer_size,)
+                or ((ring_k < 0) | (ring_k >= self.n_categories)).any()
+            ):
+                raise ValueError("ring categories have the wrong shape or are out of range")
+        ring_pos, ring_full = int(state["ring_pos"]), bool(state["ring_full"])
+        if not 0 <= ring_pos < self.buffer_size or (ring is None and (ring_pos or ring_full)):
+            raise ValueError(f"ring position {ring_pos} does not fit the ring")
         pending = np.array(state["pending"]) if "pending" in state else None
         if payload is not None and (pending is None or len(payload) != len(pending)):
             raise ValueError("the held warm-up rows and their payload disagree in length")
         self.featurizer.load_state_dict(_prefixed(state, "featurizer."))
         self.kmeans.load_state_dict(_prefixed(state, "kmeans."), dim)
-        if ring is not None:
-            if "ring_k" in state:
-                ring_k = np.array(state["ring_k"], dtype=np.int64)
-                if (
-                    ring_k.shape != (self.buffer_size,)
-                    or ((ring_k < 0) | (ring_k >= self.n_categories)).any()
-                ):
-                    raise ValueError("ring categories have the wrong shape or are out of range")
-            else:
-                ring_k = self.kmeans.assign(ring)
-            self._ring_k = ring_k
         self.counts = counts.astype(np.int64)
         self.n_seen = int(state["n_seen"])
         self._since_refit = int(state["since_refit"])
-        self._ring_pos = int(state["ring_pos"])
-        self._ring_full = bool(state["ring_full"])
+        self._ring_pos, self._ring_full = ring_pos, ring_full
         self._pending = [] if pending is None else [pending]
         self._pending_payload = [] if payload is None else [np.asarray(payload)]
         self._ring = ring
+        self._ring_k = ring_k
         self._scores_at = -1
 
 

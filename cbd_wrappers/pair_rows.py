@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import numbers
+from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
@@ -176,3 +178,87 @@ class PairRows:
 
     def __len__(self) -> int:
         return self.n
+
+    def state_dict(self) -> dict[str, Any]:
+        """The waiting pairs, as numpy arrays and JSON values: ``{"flush_every", "width", "raw",
+        "n"}`` and, once there are rows, ``"z"`` and ``"k"`` (the ``n`` complete pairs, then the
+        ``width`` current observations) and ``"actions"`` (the ``n`` executed actions). Copies.
+
+        Example:
+            >>> import gymnasium as gym
+            >>> env = gym.make("CartPole-v1")
+            >>> store = BeliefStore(env.observation_space, env.action_space, warmup=16)
+            >>> rows = PairRows(store, flush_every=4)
+            >>> rows.observe_one(*store.encode_one(env.reset(seed=0)[0]))
+            >>> rows.act_one(1)
+            >>> again = PairRows(store, flush_every=4)
+            >>> again.load_state_dict(rows.state_dict())
+            >>> len(again), again.actions[:1].tolist()
+            (1, [1])
+        """
+        n, width = self.n, self.width
+        state: dict[str, Any] = {
+            "flush_every": self.flush_every,
+            "width": width,
+            "raw": self.raw,
+            "n": n,
+        }
+        if self.z is not None:
+            state["z"] = self.z[: n + width].copy()
+            state["k"] = self.k[: n + width].copy()
+        if self.actions is not None:
+            state["actions"] = self.actions[:n].copy()
+        return state
+
+    def load_state_dict(self, state: Mapping[str, Any]) -> None:
+        """Restore :meth:`state_dict`; ``ValueError`` (and nothing changed) if it does not fit:
+        other settings, row counts that disagree, or actions the store refuses."""
+        for key in ("flush_every", "width", "raw"):
+            if state.get(key) != getattr(self, key):
+                raise ValueError(
+                    f"pending pairs of {key}={state.get(key)!r} do not fit these "
+                    f"({key}={getattr(self, key)!r})"
+                )
+        n = state.get("n")
+        if (
+            isinstance(n, bool)
+            or not isinstance(n, numbers.Integral)
+            or not 0 <= n <= self.flush_every
+        ):
+            raise ValueError(f"pending pairs' n must be in [0, {self.flush_every}], got {n!r}")
+        n, rows = int(n), int(n) + self.width
+        z = k = actions = None
+        if "z" in state:
+            z, k = np.asarray(state["z"]), np.asarray(state["k"])
+            if len(z) != rows or z.ndim < 1 or k.shape != (rows,) or k.dtype.kind not in "iu":
+                raise ValueError(f"pending pairs need {rows} rows and categories")
+            if z.dtype.kind == "f" and not self.raw and not np.isfinite(z[:n]).all():
+                raise ValueError("pending pairs' rows contain NaN or inf")
+            if ((k < -1) | (k >= self.store.n_categories)).any():
+                raise ValueError("pending pairs' categories are out of range")
+            if self.raw and n:
+                self.store._check_layout(z[:n])
+        elif n:
+            raise ValueError(f"pending pairs' n is {n} but there are no rows")
+        if "actions" in state:
+            actions = np.asarray(state["actions"])
+            if len(actions) != n:
+                raise ValueError(f"pending pairs need {n} actions, got {len(actions)}")
+            self.store.check_actions(actions, n)
+        elif n:
+            raise ValueError(f"pending pairs' n is {n} but there are no actions")
+        capacity = self.flush_every + self.width
+        if z is not None and k is not None:
+            self.z = np.empty((capacity, *z.shape[1:]), z.dtype)
+            self.z[:rows] = z
+            self.k = np.zeros(capacity, dtype=np.int64)
+            self.k[:rows] = k
+        else:
+            self.z = None
+            self.k = np.zeros(capacity, dtype=np.int64)
+        if actions is not None:
+            self.actions = np.empty((capacity, *actions.shape[1:]), actions.dtype)
+            self.actions[:n] = actions
+        else:
+            self.actions = None
+        self.n = n

@@ -37,9 +37,10 @@ from cbd_wrappers.features import (
 from cbd_wrappers.threads import DEFAULT_THREADS, ThreadLimit
 
 FORMAT = "cbd-rl/belief-store"
-# 2: the held warm-up rows are featuriser inputs and the ring keeps its categories (1 still loads)
+# Version 1 (raw warm-up rows, a ring without its categories) was written only by development
+# commits before any file was published; every published file is version 2.
 FORMAT_VERSION = 2
-_READABLE_VERSIONS = (1, 2)
+_READABLE_VERSIONS = (2,)
 # The ablations of the fair trial (benchmarks/PROTOCOL.md); "none" is CBD itself.
 ABLATIONS = ("none", "uniform_prior", "shuffled_categories")
 # Index tensors that Tensor.index_select takes (an unsigned numpy batch becomes another dtype).
@@ -680,15 +681,105 @@ class BeliefStore:
         return rows
 
     # ------------------------------------------------------------------ persistence
-    def state_dict(self) -> dict[str, np.ndarray]:
-        state = {f"ccf.{k}": v for k, v in self.ccf.state_dict().items()}
-        state.update({f"belief.{k}": v for k, v in self.belief.state_dict().items()})
+    def state_dict(self) -> dict[str, Any]:
+        """Everything the store has learnt, as numpy arrays and JSON values (no pickle).
+
+        One flat dict: ``"config"`` (the settings, a dict), ``"featurizer"`` (its kind),
+        ``"frozen"``, the categoriser's arrays under ``"ccf.<name>"`` and the belief's under
+        ``"belief.<name>"``, ``"pending_actions"`` (the actions held with the warm-up rows,
+        before the first fit) and, for the shuffled-categories ablation, ``"shuffle_rng"`` (its
+        generator's ``bit_generator.state``). The arrays are copies. It is what :meth:`save`
+        writes: the arrays as the npz's members, the rest in its JSON header.
+        The thread limit is a setting of the live store, not state: :meth:`load_state_dict`
+        keeps the live one's.
+
+        Example:
+            >>> import gymnasium as gym
+            >>> env = gym.make("CartPole-v1")
+            >>> a = BeliefStore(env.observation_space, env.action_space, n_categories=2, warmup=4)
+            >>> a.observe(np.random.default_rng(0).normal(size=(8, 4)), np.zeros(8, np.int64))
+            >>> b = BeliefStore(env.observation_space, env.action_space, n_categories=2, warmup=4)
+            >>> b.load_state_dict(a.state_dict())
+            >>> b.n_observed, b.prior_of(0).tolist() == a.prior_of(0).tolist()
+            (8, True)
+        """
+        state: dict[str, Any] = {
+            "config": dict(self._config),
+            "featurizer": self._featurizer_kind,
+            "frozen": bool(self.frozen),
+        }
+        state.update(_prefixed("ccf.", self.ccf.state_dict()))
+        state.update(_prefixed("belief.", self.belief.state_dict()))
         held = self.ccf.pending_payload()
         if held is not None:
             state["pending_actions"] = held
-        for name, space in (("observation", self.observation_space), ("action", self.action_space)):
-            state.update({f"space.{name}.{k}": v for k, v in _space_arrays(space).items()})
+        if self._shuffled:
+            state["shuffle_rng"] = self._shuffle_rng.bit_generator.state
         return state
+
+    def load_state_dict(self, state: Mapping[str, Any]) -> None:
+        """Restore :meth:`state_dict` into this store, in place.
+
+        The state must come from a store of the same settings (``config``, featuriser kind and
+        ablation), else ``ValueError`` names what differs. Anything that does not fit raises
+        ``ValueError`` and leaves the store as it was. The live store keeps its thread limit
+        (:attr:`threads`), and its categoriser keeps sharing it; attached wrappers stay
+        attached (their pending pairs are theirs: see their own ``state_dict``).
+        """
+        if not isinstance(state, Mapping):
+            raise ValueError(f"a store state must be a mapping, got {type(state).__name__}")
+        missing = sorted({"config", "featurizer", "frozen"} - set(state))
+        if missing:
+            raise ValueError(f"store state lacks {missing}")
+        config = state["config"]
+        if not isinstance(config, Mapping):
+            raise ValueError("store state's config must be a mapping")
+        differ = sorted(
+            key
+            for key in set(config) | set(self._config)
+            if config.get(key) != self._config.get(key)
+        )
+        if differ:
+            shown = ", ".join(
+                f"{key}={config.get(key, 'none')!r} (this store: {self._config.get(key, 'none')!r})"
+                for key in differ
+            )
+            raise ValueError(f"store state is for other settings: {shown}")
+        if state["featurizer"] != self._featurizer_kind:
+            raise ValueError(
+                f"store state is for the {state['featurizer']!r} featurizer, "
+                f"not {self._featurizer_kind!r}"
+            )
+        if self._shuffled and "shuffle_rng" not in state:
+            raise ValueError("store state lacks the shuffled ablation's generator (shuffle_rng)")
+        shuffle_rng = None
+        if self._shuffled:
+            shuffle_rng = np.random.default_rng()
+            try:
+                shuffle_rng.bit_generator.state = state["shuffle_rng"]
+            except (TypeError, ValueError, KeyError) as exc:
+                raise ValueError(
+                    f"store state's shuffle_rng is not a generator state: {exc}"
+                ) from exc
+        backup = self.state_dict()
+        try:
+            self._restore(state, shuffle_rng)
+        except (KeyError, ValueError, TypeError, IndexError) as exc:
+            self._restore(backup, self._shuffle_rng)
+            raise ValueError(f"store state does not fit this store: {exc}") from exc
+
+    def _restore(self, state: Mapping[str, Any], shuffle_rng: np.random.Generator | None) -> None:
+        """Put a :meth:`state_dict` (whose settings were checked) into the live parts."""
+        ccf_state = _unprefix(state, "ccf.")
+        held = state.get("pending_actions")
+        if ("pending" in ccf_state) != (held is not None):
+            raise ValueError("the held warm-up rows and their actions disagree")
+        self.ccf.load_state_dict(ccf_state, held)
+        self.belief.load_state_dict(_unprefix(state, "belief."))
+        self.frozen = bool(state["frozen"])
+        if shuffle_rng is not None:
+            self._shuffle_rng = shuffle_rng
+        self._torch_cache.clear()
 
     def save(self, path: str | os.PathLike[str] | BinaryIO, *, flush: bool = True) -> None:
         """Write everything to one ``.npz`` (arrays + a JSON header) at a path or into a binary
@@ -711,17 +802,21 @@ class BeliefStore:
         """
         if flush:
             self.flush()
+        state = self.state_dict()
         meta = {
             "format": FORMAT,
             "version": FORMAT_VERSION,
-            "config": self._config,
-            "featurizer": self._featurizer_kind,
-            "frozen": self.frozen,
-            **self._ablation_meta(),
+            "config": state["config"],
+            "featurizer": state["featurizer"],
+            "frozen": state["frozen"],
+            **({"shuffle_rng": state["shuffle_rng"]} if "shuffle_rng" in state else {}),
             "observation_space": _space_meta(self.observation_space),
             "action_space": _space_meta(self.action_space),
         }
-        arrays = {"__meta__": np.array(json.dumps(meta)), **self.state_dict()}
+        arrays = {"__meta__": np.array(json.dumps(meta))}
+        arrays.update({k: v for k, v in state.items() if isinstance(v, np.ndarray)})
+        for name, space in (("observation", self.observation_space), ("action", self.action_space)):
+            arrays.update({f"space.{name}.{k}": v for k, v in _space_arrays(space).items()})
         if hasattr(path, "write"):
             np.savez_compressed(path, **arrays)
         else:
@@ -792,30 +887,20 @@ class BeliefStore:
             prior_count=config.get("prior_count", 1.0),
             ablation=config.get("ablation", "none"),
         )
+        # The store was built from the file's settings (a file older than prior_count lacks it).
+        state: dict[str, Any] = {
+            "config": store._config,
+            "featurizer": store._featurizer_kind,
+            "frozen": bool(meta["frozen"]),
+            **{k: v for k, v in arrays.items() if not k.startswith("space.")},
+        }
+        if store._shuffled:
+            state["shuffle_rng"] = meta.get("shuffle_rng", store._shuffle_rng.bit_generator.state)
         try:
-            ccf_state = _unprefix(arrays, "ccf.")
-            if ("pending" in ccf_state) != ("pending_actions" in arrays):
-                raise ValueError("pending buffers disagree")
-            if meta["version"] == 1 and "pending" in ccf_state:  # raw observations then
-                ccf_state["pending"] = store.ccf.featurizer.pre(ccf_state["pending"])
-            store.ccf.load_state_dict(ccf_state, arrays.get("pending_actions"))
-            store.belief.load_state_dict(_unprefix(arrays, "belief."))
-        except (KeyError, ValueError, TypeError, IndexError) as exc:
-            raise ValueError(f"corrupt belief file {_name(path)}: {exc}") from exc
-        store.frozen = bool(meta["frozen"])
-        if "shuffle_rng" in meta:
-            try:
-                store._shuffle_rng.bit_generator.state = meta["shuffle_rng"]
-            except (TypeError, ValueError, KeyError) as exc:
-                raise ValueError(f"corrupt belief file {_name(path)}: {exc}") from exc
+            store.load_state_dict(state)
+        except ValueError as exc:
+            raise ValueError(f"corrupt belief file {name}: {exc}") from exc
         return store
-
-    def _ablation_meta(self) -> dict[str, Any]:
-        """The shuffled ablation's generator state (JSON), so a reloaded store goes on with the
-        same draws; nothing for the other settings (files stay as they were)."""
-        if not self._shuffled:
-            return {}
-        return {"shuffle_rng": self._shuffle_rng.bit_generator.state}
 
 
 class _NotAStore(ValueError):
@@ -903,7 +988,12 @@ def _name(path: Any) -> str:
         return repr(getattr(path, "name", type(path).__name__))
 
 
-def _unprefix(arrays: dict[str, np.ndarray], prefix: str) -> dict[str, np.ndarray]:
+def _prefixed(prefix: str, state: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """``state``'s arrays, copied, under ``prefix + name``."""
+    return {prefix + key: np.array(value, copy=True) for key, value in state.items()}
+
+
+def _unprefix(arrays: Mapping[str, Any], prefix: str) -> dict[str, Any]:
     return {k[len(prefix) :]: v for k, v in arrays.items() if k.startswith(prefix)}
 
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import math
 import numbers
 import warnings
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from typing import Any, SupportsFloat
 
 import gymnasium as gym
@@ -82,6 +82,34 @@ def _check_beta(beta: Any) -> BetaLike:
     raise ValueError(
         f"beta must be a number in [0, 1] or a schedule (a callable step -> beta), got {beta!r}"
     )
+
+
+def _generator_from(state: Any) -> np.random.Generator:
+    """A generator in the ``bit_generator.state`` ``state``; ``ValueError`` if it is not one."""
+    if not isinstance(state, Mapping):
+        raise ValueError(f"a generator state must be a mapping, got {type(state).__name__}")
+    rng = np.random.default_rng()
+    try:
+        rng.bit_generator.state = dict(state)
+    except (TypeError, ValueError, KeyError) as exc:
+        raise ValueError(f"not a generator state: {exc}") from exc
+    return rng
+
+
+def _count(state: Mapping[str, Any], key: str) -> int:
+    value = state.get(key)
+    if isinstance(value, bool) or not isinstance(value, numbers.Integral) or value < 0:
+        raise ValueError(f"wrapper state's {key} must be an integer >= 0, got {value!r}")
+    return int(value)
+
+
+def _wrapper_state(state: Any, keys: tuple[str, ...]) -> Mapping[str, Any]:
+    if not isinstance(state, Mapping):
+        raise ValueError(f"a wrapper state must be a mapping, got {type(state).__name__}")
+    missing = sorted(set(keys) - set(state))
+    if missing:
+        raise ValueError(f"wrapper state lacks {missing}")
+    return state
 
 
 def _warn_blending(wrapper: Any, reads_executed_action: bool) -> None:
@@ -263,6 +291,43 @@ class CBDBeliefWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         }
         return obs, reward, terminated, truncated, info
 
+    def state_dict(self) -> dict[str, Any]:
+        """What a checkpoint needs to resume this wrapper bit for bit, as numpy arrays and JSON
+        values: the step counter, the generator's ``bit_generator.state``, the current
+        observation's category and the pairs waiting to be credited (``"pending"``, see
+        :meth:`PairRows.state_dict`). Not the store, which may be shared: save it with
+        :meth:`BeliefStore.state_dict`, and the env's own state with the env.
+
+        Example:
+            >>> import gymnasium as gym
+            >>> env = CBDBeliefWrapper(gym.make("CartPole-v1"), n_categories=2, warmup=8, seed=0)
+            >>> _ = env.reset(seed=0)
+            >>> _ = env.step(0)
+            >>> twin = CBDBeliefWrapper(gym.make("CartPole-v1"), store=env.store, seed=1)
+            >>> twin.load_state_dict(env.state_dict())
+            >>> twin.num_steps, len(twin._rows)
+            (1, 1)
+        """
+        return {
+            "num_steps": self.num_steps,
+            "rng": self._rng.bit_generator.state,
+            "has_obs": self._has_obs,
+            "category": self._category,
+            "pending": self._rows.state_dict(),
+        }
+
+    def load_state_dict(self, state: Mapping[str, Any]) -> None:
+        """Restore :meth:`state_dict`; ``ValueError`` (and nothing changed) if it does not fit."""
+        state = _wrapper_state(state, ("num_steps", "rng", "has_obs", "category", "pending"))
+        num_steps = _count(state, "num_steps")
+        category = _count(state, "category")
+        if category >= self.store.n_categories:
+            raise ValueError(f"wrapper state's category {category} is out of range")
+        rng = _generator_from(state["rng"])
+        self._rows.load_state_dict(state["pending"])  # validates before it changes anything
+        self.num_steps, self._rng, self._category = num_steps, rng, category
+        self._has_obs = bool(state["has_obs"])
+
     def _categorize(self, obs: Any) -> int:
         """Validate and categorise ``obs`` once; its row waits in the batch for its action."""
         z, category = self.store.encode_one(obs)
@@ -438,6 +503,51 @@ class CBDBeliefVectorWrapper(VectorWrapper):
             self._categories = rows.current_categories()
         self._add_cbd_info(info, executed, blended, credited)
         return obs, reward, terminated, truncated, info
+
+    def state_dict(self) -> dict[str, Any]:
+        """What a checkpoint needs to resume this wrapper bit for bit (see
+        :meth:`CBDBeliefWrapper.state_dict`): the step counter, the generator's state, each
+        env's current category and whether it is resetting (``NEXT_STEP``), and the pending
+        pairs. Not the store, nor the envs.
+
+        Example:
+            >>> import gymnasium as gym
+            >>> envs = CBDBeliefVectorWrapper(gym.make_vec("CartPole-v1", num_envs=2),
+            ...                               n_categories=2, warmup=8)
+            >>> _ = envs.reset(seed=0)
+            >>> _ = envs.step(np.array([0, 1]))
+            >>> sorted(envs.state_dict())
+            ['categories', 'has_obs', 'num_steps', 'pending', 'resetting', 'rng']
+        """
+        return {
+            "num_steps": self.num_steps,
+            "rng": self._rng.bit_generator.state,
+            "has_obs": self._has_obs,
+            "categories": self._categories.copy(),
+            "resetting": self._resetting.copy(),
+            "pending": self._rows.state_dict(),
+        }
+
+    def load_state_dict(self, state: Mapping[str, Any]) -> None:
+        """Restore :meth:`state_dict`; ``ValueError`` (and nothing changed) if it does not fit."""
+        keys = ("num_steps", "rng", "has_obs", "categories", "resetting", "pending")
+        state = _wrapper_state(state, keys)
+        num_steps = _count(state, "num_steps")
+        categories = np.asarray(state["categories"])
+        resetting = np.asarray(state["resetting"])
+        n = self.num_envs
+        if categories.shape != (n,) or categories.dtype.kind not in "iu":
+            raise ValueError(f"wrapper state's categories must be ({n},) integers")
+        if ((categories < 0) | (categories >= self.store.n_categories)).any():
+            raise ValueError("wrapper state's categories are out of range")
+        if resetting.shape != (n,) or resetting.dtype != bool:
+            raise ValueError(f"wrapper state's resetting must be ({n},) booleans")
+        rng = _generator_from(state["rng"])
+        self._rows.load_state_dict(state["pending"])  # validates before it changes anything
+        self.num_steps, self._rng = num_steps, rng
+        self._categories = categories.astype(np.int64)
+        self._resetting = resetting.copy()
+        self._has_obs = bool(state["has_obs"])
 
     def _step_unreported(self, actions: Any) -> tuple[Any, Any, Any, Any, dict[str, Any]]:
         """``step`` with ``report=False``: the same checks and credit, then the observations wait

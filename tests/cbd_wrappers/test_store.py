@@ -165,7 +165,7 @@ def test_freeze_stops_learning():
     before = store.state_dict()
     store.freeze()
     store.observe(np.zeros((5, 3), np.float32), np.zeros(5, np.int64))
-    assert state_equal(before, store.state_dict())
+    assert state_equal({**before, "frozen": True}, store.state_dict())
     store.unfreeze()
     store.observe(np.zeros((5, 3), np.float32), np.zeros(5, np.int64))
     assert store.n_observed == 205
