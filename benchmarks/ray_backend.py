@@ -48,7 +48,11 @@ from dataclasses import asdict, dataclass, replace
 from typing import Any, TypeVar
 
 from benchmarks.core.paths import REPO_ROOT
-from benchmarks.run import Job, is_done, run_job
+from benchmarks.execute import Job, is_done, run_job
+from benchmarks.run_folders import load_run
+from benchmarks.spaces import suggest
+from benchmarks.suites import get_suite
+from benchmarks.tuning import StudySettings, TrialConfig, run_trial
 
 T = TypeVar("T")
 MANIFEST = "checkpoint.json"  # cleanrl_cbd.checkpoint's manifest, one per run folder
@@ -255,8 +259,6 @@ def _restore(into: str) -> bool:
 
 
 def _final_metrics(job: Job) -> dict[str, float]:
-    from benchmarks.report import load_run
-
     run = load_run(job.run_dir, job.run.env.env_id, job.run.variant.name, job.run.seed)
     if run is None or not len(run.eval_returns):
         return {}
@@ -302,8 +304,6 @@ def run_trainable(config: dict[str, Any]) -> None:
 def _define_by_run(trial: Any, variant: str) -> dict[str, Any]:
     """OptunaSearch's space: tune.py's :func:`~benchmarks.tune.suggest` for ``variant``; the
     Optuna trial number travels as a constant of the config."""
-    from benchmarks.tune import suggest
-
     suggest(trial, variant)
     return {"number": getattr(trial, "ot_trial", trial).number}
 
@@ -314,9 +314,6 @@ def tune_trainable(config: dict[str, Any], settings: dict[str, Any], n_jobs: int
     :func:`benchmarks.tune.run_trial` and scored by its mean AUC (``auc``; NaN when a seed
     failed, which fails the trial as in the local tuner)."""
     import optuna
-
-    from benchmarks.suites import get_suite
-    from benchmarks.tune import StudySettings, TrialConfig, run_trial, suggest
 
     study = StudySettings(**{**settings, "seeds": tuple(settings["seeds"])})
     params = {k: v for k, v in config.items() if k not in ("number", "poll_s")}
@@ -613,11 +610,10 @@ def tune_study(
     (one at a time draws the same configurations as the local tuner); return the study."""
     import optuna
 
-    from benchmarks import tune as local
-    from benchmarks.suites import get_suite
+    from benchmarks import tuning as local
 
     optuna.logging.set_verbosity(optuna.logging.WARNING)
-    local._ensure_sqlite_dir(storage)
+    local.ensure_sqlite_dir(storage)
     sampler = local.sampler_for(settings, storage)  # seeded as the local tuner seeds it
     study = local.open_study(settings, storage, requeue=not options.resume)
     todo = trials - len(local.counted(study.get_trials(deepcopy=False)))

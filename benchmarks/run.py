@@ -18,69 +18,19 @@ Example:
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import shlex
-import shutil
-import subprocess
 import sys
 import time
-from concurrent.futures import ThreadPoolExecutor, as_completed
-from dataclasses import dataclass
 from typing import Any
 
 from benchmarks.core.paths import REPO_ROOT
-from benchmarks.core.provenance import provenance
+from benchmarks.execute import Job, is_done, plan, run_local
+
+# Where callers found the runner before benchmarks.execute held it.
+from benchmarks.execute import run_job as run_job
 from benchmarks.results_data import has_published, read_manifest
-from benchmarks.suites import SUITES, TUNED_DIR, Run, TunedConfigError, get_suite, resolve_tuned
-
-
-@dataclass(frozen=True)
-class Job:
-    """A run resolved to a directory and a command line."""
-
-    run: Run
-    run_dir: str
-    command: tuple[str, ...]
-
-
-def is_done(run_dir: str) -> bool:
-    """A run is finished when its script wrote the ``DONE`` marker (after the final eval)."""
-    return os.path.exists(os.path.join(run_dir, "DONE"))
-
-
-def plan(
-    suite_name: str,
-    runs_dir: str,
-    python: str = sys.executable,
-    extra: tuple[str, ...] = (),
-    envs: tuple[str, ...] = (),
-    variants: tuple[str, ...] = (),
-    seeds: tuple[int, ...] = (),
-    tuned_dir: str = TUNED_DIR,
-    allow_off_protocol: bool = False,
-) -> list[Job]:
-    """The suite's jobs, optionally filtered by env id, variant name or seed.
-
-    For a suite with ``tuned=True`` every selected run gets its tuned flags; a missing tuned
-    configuration raises :class:`~benchmarks.suites.TunedConfigError`.
-    """
-    suite = get_suite(suite_name)
-    jobs = []
-    for run in suite.runs():
-        if envs and run.env.env_id not in envs:
-            continue
-        if variants and run.variant.name not in variants:
-            continue
-        if seeds and run.seed not in seeds:
-            continue
-        if suite.tuned:
-            run = resolve_tuned(run, tuned_dir, allow_off_protocol)
-        # Absolute, because the scripts run with the repository root as working directory.
-        run_dir = os.path.abspath(os.path.join(runs_dir, run.rel_dir))
-        command = (*run.command(python, os.path.dirname(run_dir)), *extra)
-        jobs.append(Job(run, run_dir, command))
-    return jobs
+from benchmarks.suites import SUITES, TUNED_DIR, TunedConfigError
 
 
 def published_runs(suite_name: str) -> set[tuple[str, str, int]]:
@@ -92,52 +42,6 @@ def published_runs(suite_name: str) -> set[tuple[str, str, int]]:
         return set()
     manifest = read_manifest(os.path.join(REPO_ROOT, results_dir))
     return {(r["env"], r["variant"], int(r["seed"])) for r in manifest["runs"] if r["done"]}
-
-
-def run_job(job: Job, cwd: str = REPO_ROOT) -> dict[str, Any]:
-    """Run one job to completion; return its status. A partial run with a checkpoint (its
-    command had ``--checkpoint-every``) continues from it with ``--resume``; one without is
-    started again from scratch."""
-    if is_done(job.run_dir):
-        return {"run": job.run.rel_dir, "status": "skipped", "seconds": 0.0}
-    resume = os.path.exists(os.path.join(job.run_dir, "checkpoint.json"))
-    if os.path.exists(job.run_dir) and not resume:
-        shutil.rmtree(job.run_dir)  # a partial run: its metrics would be appended to
-    os.makedirs(job.run_dir, exist_ok=True)
-    command = [*job.command, "--resume", job.run_dir] if resume else list(job.command)
-    with open(os.path.join(job.run_dir, "command.json"), "w", encoding="utf-8") as fh:
-        json.dump({"command": command, "cwd": cwd}, fh)
-    # A resumed run keeps the provenance of its start beside that of each continuation.
-    name = "provenance.json" if not resume else f"provenance-resume-{int(time.time())}.json"
-    with open(os.path.join(job.run_dir, name), "w", encoding="utf-8") as fh:
-        json.dump(provenance(command, cwd), fh, indent=2)
-        fh.write("\n")
-    env = dict(os.environ, OMP_NUM_THREADS="1", MKL_NUM_THREADS="1")
-    start = time.time()
-    mode = "a" if resume else "w"
-    with open(os.path.join(job.run_dir, "stdout.log"), mode, encoding="utf-8") as log:
-        proc = subprocess.run(command, cwd=cwd, stdout=log, stderr=subprocess.STDOUT, env=env)
-    seconds = time.time() - start
-    status = (
-        "ok" if proc.returncode == 0 and is_done(job.run_dir) else f"failed ({proc.returncode})"
-    )
-    return {"run": job.run.rel_dir, "status": status, "seconds": round(seconds, 1)}
-
-
-def run_local(jobs: list[Job], n_jobs: int) -> list[dict[str, Any]]:
-    """A pool of ``n_jobs`` worker threads, each waiting on one subprocess at a time."""
-    results = []
-    with ThreadPoolExecutor(max_workers=n_jobs) as pool:
-        futures = [pool.submit(run_job, job) for job in jobs]
-        for i, future in enumerate(as_completed(futures), 1):
-            result = future.result()
-            results.append(result)
-            print(
-                f"[{i}/{len(jobs)}] {result['status']:>10} {result['seconds']:>7.1f}s "
-                f"{result['run']}",
-                flush=True,
-            )
-    return results
 
 
 def run_ray(jobs: list[Job], runs_dir: str, options: Any) -> list[dict[str, Any]]:

@@ -13,7 +13,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
-from benchmarks import plots, report, run, suites
+from benchmarks import execute, plots, report, run, suites
 from benchmarks.core import stats
 from benchmarks.suites import EnvSpec, Suite, Variant
 from cbd_wrappers import BeliefStore
@@ -105,7 +105,7 @@ def test_runner_filters_dry_run_and_failures(
 ) -> None:
     assert run.main(["--suite", "tiny", "--runs-dir", str(tmp_path), "--dry-run"]) == 0
     assert capsys.readouterr().out.count("cbd_dqn.py") == 4
-    jobs = run.plan("tiny", str(tmp_path), variants=("DQN",), seeds=(1,))
+    jobs = execute.plan("tiny", str(tmp_path), variants=("DQN",), seeds=(1,))
     assert len(jobs) == 1 and "--no-cbd" in jobs[0].command
     with pytest.raises(SystemExit):
         run.main(["--suite", "tiny", "--runs-dir", str(tmp_path), "--seed", "99"])

@@ -12,7 +12,7 @@ from types import SimpleNamespace
 
 from benchmarks.core import provenance as prov
 from benchmarks.core.paths import REPO_ROOT
-from benchmarks.run import Job, run_job
+from benchmarks.execute import Job, run_job
 
 
 def test_the_runner_writes_provenance_into_each_run_folder(tmp_path: Path) -> None:

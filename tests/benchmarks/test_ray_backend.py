@@ -300,7 +300,7 @@ def test_ray_tuner_draws_what_the_local_tuner_draws(tmp_path: Path, node_work: P
     """``benchmarks.tune --backend ray`` (OptunaSearch, one trial at a time) fills the same
     SQLite study as the local tuner, with the same configurations and scores, and gathers the
     trial runs into the local layout; --export reads it."""
-    from benchmarks import tune
+    from benchmarks import tune, tuning
 
     common = ["--env", "CartPole-v1", "--variant", "DQN", "--trials", "2", "--seed", "100"]
     common += ["--total-timesteps", "300", "--eval-every", "60", "--eval-episodes", "1"]
@@ -311,7 +311,7 @@ def test_ray_tuner_draws_what_the_local_tuner_draws(tmp_path: Path, node_work: P
     assert tune.main(argv) == 0
     import optuna
 
-    name = tune.study_name("CartPole-v1", "DQN")
+    name = tuning.study_name("CartPole-v1", "DQN")
     local = optuna.load_study(study_name=name, storage=local_db).trials
     remote = optuna.load_study(study_name=name, storage=ray_db).trials
     assert [t.params for t in remote] == [t.params for t in local]
@@ -321,5 +321,5 @@ def test_ray_tuner_draws_what_the_local_tuner_draws(tmp_path: Path, node_work: P
         assert (
             tmp_path / "r" / "CartPole-v1" / "dqn" / f"trial{t.number}" / "seed100" / "DONE"
         ).exists()
-    assert tune.export(ray_db, str(tmp_path / "tuned"))
+    assert tuning.export(ray_db, str(tmp_path / "tuned"))
     assert not leftover_runs(node_work)

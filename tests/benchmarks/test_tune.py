@@ -1,5 +1,5 @@
-"""benchmarks/tune.py: resumable studies on tuning seeds only, export, and the fair suites that
-read the exported configurations."""
+"""benchmarks/tuning.py and its CLI tune.py: resumable studies on tuning seeds only, export, and
+the fair suites that read the exported configurations."""
 
 from __future__ import annotations
 
@@ -10,8 +10,7 @@ import pytest
 
 optuna = pytest.importorskip("optuna")
 
-from benchmarks import run as runner  # noqa: E402
-from benchmarks import spaces, suites, tune  # noqa: E402
+from benchmarks import execute, run, spaces, suites, tune, tuning  # noqa: E402  # noqa: E402
 
 TINY = ["--seed", "100", "--total-timesteps", "300", "--eval-every", "60", "--eval-episodes", "1"]
 
@@ -35,7 +34,7 @@ def test_tiny_study_resumes_refuses_report_seeds_and_exports(tmp_path, capsys) -
     config = json.loads((tmp_path / "runs/CartPole-v1/dqn/trial2/seed100/config.json").read_text())
     assert config["seed"] == 100 and config["cbd"] is False and config["total_timesteps"] == 300
     assert config["learning_rate"] == study.trials[2].user_attrs["flags"]["learning-rate"]
-    assert study.trials[2].user_attrs["code"] == tune.code_version()  # the commit it ran on
+    assert study.trials[2].user_attrs["code"] == tuning.code_version()  # the commit it ran on
     # Report seeds are refused, and a study keeps its settings.
     with pytest.raises(SystemExit):
         tune.main([*base[:-8], "--seed", "5", "--trials", "1"])
@@ -54,8 +53,8 @@ def test_tiny_study_resumes_refuses_report_seeds_and_exports(tmp_path, capsys) -
 
     # The fair suite refuses the off-protocol file, and takes it for a smoke test.
     with pytest.raises(suites.TunedConfigError, match="did not follow"):
-        runner.plan("fair-classic", str(tmp_path / "r"), variants=("DQN",), tuned_dir=str(out))
-    jobs = runner.plan(
+        execute.plan("fair-classic", str(tmp_path / "r"), variants=("DQN",), tuned_dir=str(out))
+    jobs = execute.plan(
         "fair-classic",
         str(tmp_path / "r"),
         envs=("CartPole-v1",),
@@ -73,21 +72,21 @@ def test_tiny_study_resumes_refuses_report_seeds_and_exports(tmp_path, capsys) -
 def test_seeds_outside_tuning_range_are_refused() -> None:
     for seeds in ((5,), (100, 1000), ()):
         with pytest.raises(ValueError, match="tuning seeds 100-109"):
-            tune.check_seeds(seeds)
-    tune.check_seeds((100, 109))
+            tuning.check_seeds(seeds)
+    tuning.check_seeds((100, 109))
 
 
 def test_interrupted_trial_is_failed_uncounted_and_requeued(tmp_path) -> None:
     storage = f"sqlite:///{tmp_path}/s.db"
-    settings = tune.StudySettings("CartPole-v1", "DQN", "fair-classic", (100,), 300, 60, 1, 5)
-    study = tune.open_study(settings, storage)
+    settings = tuning.StudySettings("CartPole-v1", "DQN", "fair-classic", (100,), 300, 60, 1, 5)
+    study = tuning.open_study(settings, storage)
     trial = study.ask()
     spaces.suggest(trial, "DQN")  # a session dies here, the trial left RUNNING
     params = dict(trial.params)
-    study = tune.open_study(settings, storage)
+    study = tuning.open_study(settings, storage)
     states = [t.state for t in study.trials]
     assert states[0] == optuna.trial.TrialState.FAIL and study.trials[0].user_attrs["interrupted"]
-    assert tune.counted(study.trials) == []
+    assert tuning.counted(study.trials) == []
     assert study.trials[1].state == optuna.trial.TrialState.WAITING  # the same params, queued
     assert study.trials[1].system_attrs["fixed_params"] == params
 
@@ -95,7 +94,7 @@ def test_interrupted_trial_is_failed_uncounted_and_requeued(tmp_path) -> None:
 def test_search_spaces_are_shared_and_never_set_identity_flags() -> None:
     for variant in spaces.SPACES:
         study = optuna.create_study(sampler=optuna.samplers.RandomSampler(seed=0))
-        suite = tune.find_suite(
+        suite = tuning.find_suite(
             "CartPole-v1" if variant not in ("SAC", "CBDSAC") else "Hopper-v5", variant
         )
         identity = {a[2:] for a in suite.variant(variant).args if a.startswith("--")}
@@ -116,10 +115,10 @@ def write_tuned(root, env_id: str, variant: str, flags: dict) -> None:
 
 def test_fair_suites_read_the_tuned_json_and_ablations_use_cbdqs(tmp_path) -> None:
     with pytest.raises(suites.TunedConfigError, match="python -m benchmarks.tune"):
-        runner.plan("fair-classic", str(tmp_path / "runs"), tuned_dir=str(tmp_path / "none"))
+        execute.plan("fair-classic", str(tmp_path / "runs"), tuned_dir=str(tmp_path / "none"))
     cbdq = {"learning-rate": 0.0005, "n-categories": 8, "hidden-sizes": [64, 64], "anneal-lr": True}
     write_tuned(tmp_path, "CartPole-v1", "CBDQ", cbdq)
-    jobs = runner.plan(
+    jobs = execute.plan(
         "fair-classic",
         str(tmp_path / "runs"),
         envs=("CartPole-v1",),
@@ -139,11 +138,11 @@ def test_fair_suites_read_the_tuned_json_and_ablations_use_cbdqs(tmp_path) -> No
     assert "--cbd-ablation shuffled-categories" in commands["CBDQ shuffled categories"]
     # DQN has no tuned file yet: refused, naming it.
     with pytest.raises(suites.TunedConfigError, match="DQN on CartPole-v1"):
-        runner.plan(
+        execute.plan(
             "fair-classic", str(tmp_path / "runs"), variants=("DQN",), tuned_dir=str(tmp_path)
         )
     with pytest.raises(SystemExit) as exit_info:
-        runner.main(["--suite", "fair-mujoco", "--dry-run", "--tuned-dir", str(tmp_path)])
+        run.main(["--suite", "fair-mujoco", "--dry-run", "--tuned-dir", str(tmp_path)])
     assert exit_info.value.code == 2
 
 
@@ -156,8 +155,8 @@ def test_fair_suites_follow_the_protocol() -> None:
             assert env.total_timesteps // every >= 5  # an AUC rests on >= 5 evaluations
         for variant in suite.variants:
             assert variant.tuned_from in spaces.SPACES
-    for plan in tune.PLANS.values():
-        tune.check_seeds(plan.seeds)
+    for plan in tuning.PLANS.values():
+        tuning.check_seeds(plan.seeds)
         budget = plan.total_timesteps or suites.get_suite(plan.suite).envs[0].total_timesteps
         assert budget // (plan.eval_every or budget // 10) >= 5
 
@@ -168,7 +167,7 @@ def test_code_version_names_the_commit_and_a_dirty_tree(tmp_path) -> None:
     def git(*args: str) -> None:
         subprocess.run(["git", *args], cwd=tmp_path, check=True, capture_output=True)
 
-    assert tune.code_version(str(tmp_path)) == "unknown"
+    assert tuning.code_version(str(tmp_path)) == "unknown"
     git("init", "-q")
     (tmp_path / "script.py").write_text("x = 1\n")
     (tmp_path / "benchmarks" / "tuned").mkdir(parents=True)
@@ -178,9 +177,9 @@ def test_code_version_names_the_commit_and_a_dirty_tree(tmp_path) -> None:
     head = subprocess.run(
         ["git", "rev-parse", "HEAD"], cwd=tmp_path, capture_output=True, text=True, check=True
     ).stdout.strip()
-    assert tune.code_version(str(tmp_path)) == head
+    assert tuning.code_version(str(tmp_path)) == head
     (tmp_path / "benchmarks" / "tuned" / "studies.db").write_text("b")  # data, not code
     (tmp_path / "new_untracked.py").write_text("")
-    assert tune.code_version(str(tmp_path)) == head
+    assert tuning.code_version(str(tmp_path)) == head
     (tmp_path / "script.py").write_text("x = 2\n")
-    assert tune.code_version(str(tmp_path)) == head + "+dirty"
+    assert tuning.code_version(str(tmp_path)) == head + "+dirty"
