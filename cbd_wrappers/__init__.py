@@ -3,7 +3,8 @@
 The public API:
 
 * :class:`BeliefStore`: categorise observations, learn per-category beliefs over actions, look
-  up priors (numpy or torch), save/load without pickle.
+  up priors (numpy or torch), save/load without pickle; :class:`UniformPriorStore` and
+  :class:`ShuffledCategoriesStore`, the fair trial's ablations (``ablation=...``).
 * :class:`CBDBeliefWrapper` and :class:`CBDBeliefVectorWrapper`: feed a store from an env and put
   ``info["cbd"]`` in every info dict.
 * :func:`evaluation_mode`: evaluate a policy through those wrappers (frozen store, no
@@ -11,6 +12,7 @@ The public API:
 * schedules (β, ε, temperature) and the smoothed Bellman strategies of Table 2.
 """
 
+from cbd_wrappers.ablations import ShuffledCategoriesStore, UniformPriorStore
 from cbd_wrappers.beliefs import FrequencyBelief, GaussianBelief, gaussian_posterior
 from cbd_wrappers.categories import ConceptualCategories, OnlineKMeans, reported_categories
 from cbd_wrappers.evaluation import evaluation_mode, find_cbd_wrappers
@@ -62,6 +64,8 @@ __all__ = [
     "PixelFeaturizer",
     "RunningNormalizer",
     "Schedule",
+    "ShuffledCategoriesStore",
+    "UniformPriorStore",
     "bayesian",
     "clipped_max",
     "clipped_softmax",

@@ -41,8 +41,11 @@ FORMAT = "cbd-rl/belief-store"
 # commits before any file was published; every published file is version 2.
 FORMAT_VERSION = 2
 _READABLE_VERSIONS = (2,)
-# The ablations of the fair trial (benchmarks/PROTOCOL.md); "none" is CBD itself.
+# The ablations of the fair trial (benchmarks/PROTOCOL.md), each a store class of
+# cbd_wrappers.ablations; "none" is CBD itself.
 ABLATIONS = ("none", "uniform_prior", "shuffled_categories")
+# Header entries of a store file that are not part of its state_dict.
+_FILE_ONLY = ("format", "version", "config", "observation_space", "action_space")
 # Index tensors that Tensor.index_select takes (an unsigned numpy batch becomes another dtype).
 _INDEX_DTYPES = (torch.int64, torch.int32)
 
@@ -84,29 +87,12 @@ class BeliefStore:
     ``prior_count`` (Box actions) is the weight, in pseudo-actions, of ``prior_var`` in each
     category's within-category action variance (see :class:`GaussianBelief`).
 
-    ``ablation`` (default ``"none"``) switches on one of the ablations that ask whether the
-    categories matter (hyphens may replace the underscores); everything else is unchanged:
-
-    * ``"uniform_prior"``: the beliefs are learnt as usual, but every prior handed out
-      (:meth:`prior`, :meth:`prior_torch`, :meth:`prior_of`, :meth:`sample`, :meth:`summary`) is
-      uniform over the actions (Discrete) or the base prior ``N(0, max(prior_var, var_floor))``
-      in pre-squash space (Box), whatever was observed;
-    * ``"shuffled_categories"``: once the categories are fitted, every observation gets a
-      uniformly random category from the store's own generator (seeded by ``seed``, saved with
-      the store), so P_k carries no state information; the category reported is still the one
-      credited, so beliefs are learnt per random category. The k-means itself keeps learning
-      from the true nearest centroids. ``n_categories=1`` is the third ablation (one category)
-      and needs no option.
-
-    Example (ablations):
-        >>> import gymnasium as gym
-        >>> env = gym.make("CartPole-v1")
-        >>> flat = BeliefStore(env.observation_space, env.action_space, n_categories=4,
-        ...                    warmup=64, ablation="uniform-prior")
-        >>> obs = np.random.default_rng(0).normal(size=(64, 4)).astype(np.float32)
-        >>> flat.observe(obs, np.zeros(64, dtype=np.int64))
-        >>> flat.prior(np.array([0, 3])).tolist()
-        [[0.5, 0.5], [0.5, 0.5]]
+    ``ablation`` selects one of the fair trial's ablations, which ask whether the categories
+    matter: ``BeliefStore(..., ablation="uniform-prior")`` (hyphens may replace the
+    underscores) builds a :class:`~cbd_wrappers.ablations.UniformPriorStore`, and
+    ``"shuffled-categories"`` a :class:`~cbd_wrappers.ablations.ShuffledCategoriesStore`; see
+    :mod:`cbd_wrappers.ablations` for what each changes. :meth:`load` restores a saved ablation
+    as its class. ``n_categories=1`` is the third ablation (one category) and needs no option.
 
     Example:
         >>> import gymnasium as gym
@@ -120,6 +106,17 @@ class BeliefStore:
         >>> sum(row["count"] for row in store.summary())
         64
     """
+
+    #: The ablation this class implements ("none": CBD itself); see :mod:`cbd_wrappers.ablations`.
+    ablation = "none"
+
+    def __new__(cls, *args: Any, ablation: str | None = None, **kwargs: Any) -> BeliefStore:
+        """``BeliefStore(..., ablation=name)`` builds the store class of that ablation."""
+        if cls is BeliefStore and ablation is not None:
+            from cbd_wrappers.ablations import store_class
+
+            return super().__new__(store_class(ablation))
+        return super().__new__(cls)
 
     def __init__(
         self,
@@ -137,7 +134,7 @@ class BeliefStore:
         var_floor: float = 1e-2,
         prior_count: float = 1.0,
         threads: int | None = DEFAULT_THREADS,
-        ablation: str = "none",
+        ablation: str | None = None,
     ) -> None:
         self.check_settings(
             n_categories=n_categories,
@@ -149,14 +146,12 @@ class BeliefStore:
             var_floor=var_floor,
             prior_count=prior_count,
             threads=threads,
-            ablation=ablation,
+            ablation=self.ablation if ablation is None else ablation,
         )
-        ablation = str(ablation).replace("-", "_")
-        self.ablation = ablation
-        self._uniform = ablation == "uniform_prior"
-        self._shuffled = ablation == "shuffled_categories"
-        # The shuffled categories' own generator (independent of k-means' seed use).
-        self._shuffle_rng = np.random.default_rng([int(seed), 0x5EED])
+        if ablation is not None and ablation.replace("-", "_") != self.ablation:
+            raise ValueError(
+                f"{type(self).__name__} is ablation {self.ablation!r}, not {ablation!r}"
+            )
         self.observation_space = observation_space
         self.action_space = action_space
         self.n_categories = int(n_categories)
@@ -173,8 +168,8 @@ class BeliefStore:
             "var_floor": float(var_floor),
             "prior_count": float(prior_count),
         }
-        if ablation != "none":  # default stores write the files they always wrote
-            self._config["ablation"] = ablation
+        if self.ablation != "none":  # default stores write the files they always wrote
+            self._config["ablation"] = self.ablation
         self._threads = ThreadLimit(threads)
         self.actions = ActionMap(action_space)
         self.discrete = self.actions.discrete
@@ -221,14 +216,9 @@ class BeliefStore:
         elif isinstance(observation_space, spaces.MultiBinary):
             self._obs_range = (0, 2)
         self._plain_layout = self.array_observations and self._obs_range is None
-        # encode_one's shortcut: one vector observation goes to the k-means as it is (the
-        # shuffled ablation draws its categories in encode, so it takes the general way).
-        self._row_is_obs = (
-            self._plain_layout
-            and self._flat_input
-            and len(self._obs_shape) == 1
-            and not self._shuffled
-        )
+        # encode_one's shortcut: one vector observation goes to the k-means as it is (a store
+        # whose categories are not k-means' own turns it off).
+        self._row_is_obs = self._plain_layout and self._flat_input and len(self._obs_shape) == 1
         self.frozen = False
         self._torch_cache: dict[str, Any] = {}
         self._feeders: weakref.WeakSet[Any] = weakref.WeakSet()
@@ -392,7 +382,7 @@ class BeliefStore:
         reported category is 0. Changes nothing."""
         if not self.array_observations:  # the featuriser's pre() validates the batch's layout
             z, k = self.ccf.encode(obs)
-            return z, self._shuffle(k) if self._shuffled else k
+            return z, self._reported(k)
         x = obs if type(obs) is np.ndarray else np.asarray(obs)
         if not (
             self._plain_layout
@@ -404,9 +394,7 @@ class BeliefStore:
         ccf = self.ccf
         # A normaliser's input is the flat batch itself (its pre() is a reshape).
         z = x if self._flat_input and x.ndim == 2 else ccf.featurizer.pre(x)
-        if self._shuffled:
-            return z, self._shuffle(ccf.assign_pre(z))
-        return z, ccf.assign_pre(z)
+        return z, self._reported(ccf.assign_pre(z))
 
     def categorize(self, obs: Any) -> np.ndarray:
         """A batch of B observations (the space's batched layout, e.g. (B, *obs_shape)) -> (B,)
@@ -446,7 +434,7 @@ class BeliefStore:
             n = self._check_layout(obs)
             internal = self.actions.internal(self.check_actions(actions, n))
             z, k = self.ccf.encode(obs)  # the last check (finite values) before any state changes
-        self._credit(z, internal, self._shuffle(k) if self._shuffled else k)
+        self._credit(z, internal, self._reported(k))
 
     def credit(self, z: np.ndarray, actions: np.ndarray, categories: np.ndarray) -> None:
         """Credit pairs whose observations :meth:`encode` gave ``(z, categories)`` and whose
@@ -457,48 +445,25 @@ class BeliefStore:
             return
         self._credit(z, self.actions.internal_unchecked(actions), categories)
 
+    def _reported(self, k: np.ndarray) -> np.ndarray:
+        """The categories reported for rows that k-means assigned ``k``: those same ones here
+        (an ablation may report others; they are then the ones credited)."""
+        return k
+
     def _credit(self, z: np.ndarray, internal: np.ndarray, k: np.ndarray) -> None:
-        if self._shuffled:
-            # k-means learns from the true nearest centroids (it categorises the -1 rows
-            # itself); the belief from the random categories that were reported.
-            credited, actions = self.ccf.credit(z, np.full(len(k), -1, np.int64), internal)
-            if len(credited):
-                credited = self._shuffled_credit(k, len(credited))
-        else:
-            credited, actions = self.ccf.credit(z, k, internal)
+        credited, actions = self.ccf.credit(z, k, internal)
+        self._learn(credited, actions)
+
+    def _learn(self, credited: np.ndarray, actions: Any) -> None:
+        """Update the beliefs with the pairs the categoriser credited now."""
         if len(credited):
-            with self._threads.scope(len(credited) * self.n_categories * internal[0].size):
+            with self._threads.scope(len(credited) * self.n_categories * actions[0].size):
                 self.belief.update(credited, actions)
             self._torch_cache.clear()
 
-    def _shuffle(self, k: np.ndarray) -> np.ndarray:
-        """Shuffled-categories ablation: a uniformly random category for every row that has one
-        (``-1``, not categorised before the first fit, stays ``-1``)."""
-        if not len(k) or k.max() < 0:
-            return k
-        random = self._shuffle_rng.integers(0, self.n_categories, size=len(k), dtype=np.int64)
-        return np.where(k >= 0, random, k)
-
-    def _shuffled_credit(self, reported: np.ndarray, n: int) -> np.ndarray:
-        """The categories the belief learns from under the shuffled ablation: the reported one
-        where a row has one, a fresh random one elsewhere (rows held before the first fit)."""
-        random = self._shuffle_rng.integers(0, self.n_categories, size=n, dtype=np.int64)
-        if n == len(reported):
-            return np.where(reported >= 0, reported, random)
-        return random
-
     def _table(self) -> Any:
-        """The (K, ·) prior table handed out: the belief's, or the uniform-prior ablation's."""
-        if not self._uniform:
-            return self.belief.table()
-        if self.discrete:
-            k, a = self.n_categories, self.n_actions
-            return np.full((k, a), 1.0 / a, dtype=np.float32)
-        assert isinstance(self.belief, GaussianBelief)
-        k, d = self.n_categories, self.n_actions
-        var = max(self.belief.prior_var, self.belief.var_floor)
-        mean = np.full((k, d), self.belief.prior_mean, dtype=np.float32)
-        return mean, np.full((k, d), var, dtype=np.float32)
+        """The (K, ·) prior table handed out."""
+        return self.belief.table()
 
     def prior(self, categories: Any) -> Any:
         """Belief for each category: (B, A) probabilities, or ``(mean, var)`` each (B, D)."""
@@ -507,9 +472,6 @@ class BeliefStore:
     def _prior_unchecked(self, k: np.ndarray) -> Any:
         """:meth:`prior` of a (B,) int64 array of categories known to be in range (the wrappers'
         own): the gather without the checks."""
-        if self._uniform:
-            table = self._table()
-            return (table[0][k], table[1][k]) if isinstance(table, tuple) else table[k]
         return self.belief.prior(k)
 
     def prior_of(self, category: int) -> Any:
@@ -519,11 +481,7 @@ class BeliefStore:
         return self._prior_row(int(category))
 
     def _prior_row(self, category: int) -> Any:
-        if self._uniform:
-            table = self._table()
-            if isinstance(table, tuple):
-                return table[0][category].copy(), table[1][category].copy()
-            return table[category].copy()
+        """:meth:`prior_of` of a category known to be in range."""
         row = self.belief.table_rows()[category].copy()
         if self.discrete:
             return row
@@ -713,8 +671,6 @@ class BeliefStore:
         held = self.ccf.pending_payload()
         if held is not None:
             state["pending_actions"] = held
-        if self._shuffled:
-            state["shuffle_rng"] = self._shuffle_rng.bit_generator.state
         return state
 
     def load_state_dict(self, state: Mapping[str, Any]) -> None:
@@ -750,25 +706,20 @@ class BeliefStore:
                 f"store state is for the {state['featurizer']!r} featurizer, "
                 f"not {self._featurizer_kind!r}"
             )
-        if self._shuffled and "shuffle_rng" not in state:
-            raise ValueError("store state lacks the shuffled ablation's generator (shuffle_rng)")
-        shuffle_rng = None
-        if self._shuffled:
-            shuffle_rng = np.random.default_rng()
-            try:
-                shuffle_rng.bit_generator.state = state["shuffle_rng"]
-            except (TypeError, ValueError, KeyError) as exc:
-                raise ValueError(
-                    f"store state's shuffle_rng is not a generator state: {exc}"
-                ) from exc
+        extra = self._checked_extra(state)
         backup = self.state_dict()
         try:
-            self._restore(state, shuffle_rng)
+            self._restore(state, extra)
         except (KeyError, ValueError, TypeError, IndexError) as exc:
-            self._restore(backup, self._shuffle_rng)
+            self._restore(backup, self._checked_extra(backup))
             raise ValueError(f"store state does not fit this store: {exc}") from exc
 
-    def _restore(self, state: Mapping[str, Any], shuffle_rng: np.random.Generator | None) -> None:
+    def _checked_extra(self, state: Mapping[str, Any]) -> Any:
+        """The part of a state that a store class adds to :meth:`state_dict`, checked and
+        ready for :meth:`_restore` (``ValueError`` if it does not fit); nothing here."""
+        return None
+
+    def _restore(self, state: Mapping[str, Any], extra: Any) -> None:
         """Put a :meth:`state_dict` (whose settings were checked) into the live parts."""
         ccf_state = _unprefix(state, "ccf.")
         held = state.get("pending_actions")
@@ -777,8 +728,6 @@ class BeliefStore:
         self.ccf.load_state_dict(ccf_state, held)
         self.belief.load_state_dict(_unprefix(state, "belief."))
         self.frozen = bool(state["frozen"])
-        if shuffle_rng is not None:
-            self._shuffle_rng = shuffle_rng
         self._torch_cache.clear()
 
     def save(self, path: str | os.PathLike[str] | BinaryIO, *, flush: bool = True) -> None:
@@ -803,13 +752,19 @@ class BeliefStore:
         if flush:
             self.flush()
         state = self.state_dict()
+        meta_keys = ("config", "featurizer", "frozen")
         meta = {
             "format": FORMAT,
             "version": FORMAT_VERSION,
             "config": state["config"],
             "featurizer": state["featurizer"],
             "frozen": state["frozen"],
-            **({"shuffle_rng": state["shuffle_rng"]} if "shuffle_rng" in state else {}),
+            # what a store class adds (an ablation's generator); nothing for CBD itself
+            **{
+                k: v
+                for k, v in state.items()
+                if k not in meta_keys and not isinstance(v, np.ndarray)
+            },
             "observation_space": _space_meta(self.observation_space),
             "action_space": _space_meta(self.action_space),
         }
@@ -893,9 +848,8 @@ class BeliefStore:
             "featurizer": store._featurizer_kind,
             "frozen": bool(meta["frozen"]),
             **{k: v for k, v in arrays.items() if not k.startswith("space.")},
+            **{k: v for k, v in meta.items() if k not in _FILE_ONLY + ("featurizer", "frozen")},
         }
-        if store._shuffled:
-            state["shuffle_rng"] = meta.get("shuffle_rng", store._shuffle_rng.bit_generator.state)
         try:
             store.load_state_dict(state)
         except ValueError as exc:

@@ -4,13 +4,14 @@ P_k and shuffled categories, by hand and by behaviour."""
 from __future__ import annotations
 
 import io
+import json
 
 import numpy as np
 import pytest
 import torch
 from gymnasium import spaces
 
-from cbd_wrappers import BeliefStore
+from cbd_wrappers import BeliefStore, ShuffledCategoriesStore, UniformPriorStore
 
 OBS = spaces.Box(-10.0, 10.0, shape=(2,), dtype=np.float32)
 DISCRETE = spaces.Discrete(3)
@@ -145,3 +146,46 @@ def test_one_category_is_the_global_action_frequency() -> None:
     counts = np.bincount(actions, minlength=3)
     expected = (counts + 1.0) / (counts.sum() + 3.0)  # alpha0 = 1
     np.testing.assert_allclose(store.prior_of(0), expected, rtol=1e-6)
+
+
+def test_each_ablation_is_a_store_class_chosen_by_the_setting() -> None:
+    assert type(make()) is BeliefStore
+    assert type(make("uniform-prior")) is UniformPriorStore
+    assert type(make("shuffled_categories")) is ShuffledCategoriesStore
+    direct = UniformPriorStore(OBS, DISCRETE, n_categories=2, warmup=100)
+    assert direct.ablation == "uniform_prior" and direct._config["ablation"] == "uniform_prior"
+    with pytest.raises(ValueError, match="is ablation 'uniform_prior'"):
+        UniformPriorStore(OBS, DISCRETE, n_categories=2, warmup=100, ablation="none")
+    with pytest.raises(ValueError, match="ablation must be one of"):
+        BeliefStore(OBS, DISCRETE, ablation=3)  # type: ignore[arg-type]
+
+
+@pytest.mark.parametrize(
+    "ablation, cls",
+    [("none", BeliefStore), ("uniform_prior", UniformPriorStore)]
+    + [("shuffled_categories", ShuffledCategoriesStore)],
+)
+def test_a_saved_ablation_loads_back_as_its_class(ablation: str, cls: type) -> None:
+    obs, actions = state_dependent_data(600)
+    store = make(ablation, n_categories=4)
+    store.observe(obs, actions)
+    buffer = io.BytesIO()
+    store.save(buffer)
+    buffer.seek(0)
+    with np.load(buffer, allow_pickle=False) as data:
+        meta = json.loads(str(data["__meta__"]))
+    # The file records the ablation in its settings, as files always did (none: no entry).
+    assert meta["config"].get("ablation", "none") == ablation
+    assert ("shuffle_rng" in meta) == (ablation == "shuffled_categories")
+    buffer.seek(0)
+    loaded = BeliefStore.load(buffer)
+    assert type(loaded) is cls
+    np.testing.assert_array_equal(loaded.categorize(obs[:64]), store.categorize(obs[:64]))
+    k = store.categorize(obs[:8])
+    np.testing.assert_array_equal(np.asarray(loaded.prior(k)), np.asarray(store.prior(k)))
+    if cls is not BeliefStore:
+        buffer.seek(0)
+        with pytest.raises(ValueError, match="is ablation"):
+            UniformPriorStore.load(buffer) if cls is ShuffledCategoriesStore else (
+                ShuffledCategoriesStore.load(buffer)
+            )
