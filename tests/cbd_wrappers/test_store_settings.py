@@ -58,10 +58,18 @@ def test_each_rule_raises_its_message(change: dict[str, Any], message: str) -> N
         BeliefStore.check_settings(**{**GOOD, **change})
 
 
-@pytest.mark.parametrize(("change", "message"), BAD)
+@pytest.mark.parametrize(
+    ("change", "message"), [bad for bad in BAD if bad[0] != {"ablation": None}]
+)
 def test_the_constructor_applies_the_same_rule(change: dict[str, Any], message: str) -> None:
     with pytest.raises(ValueError, match=message):
         BeliefStore(spaces.Box(-1, 1, (2,)), spaces.Discrete(2), **{**GOOD, **change})
+
+
+def test_the_constructors_ablation_none_is_the_classes_own() -> None:
+    # The constructor's default (None) is its class's ablation: "none" for BeliefStore itself.
+    store = BeliefStore(spaces.Box(-1, 1, (2,)), spaces.Discrete(2), **{**GOOD, "ablation": None})
+    assert type(store) is BeliefStore and store.ablation == "none"
 
 
 @pytest.mark.parametrize(
