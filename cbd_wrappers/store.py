@@ -730,7 +730,13 @@ class BeliefStore:
         self.frozen = bool(state["frozen"])
         self._torch_cache.clear()
 
-    def save(self, path: str | os.PathLike[str] | BinaryIO, *, flush: bool = True) -> None:
+    def save(
+        self,
+        path: str | os.PathLike[str] | BinaryIO,
+        *,
+        flush: bool = True,
+        include_features: bool = True,
+    ) -> None:
         """Write everything to one ``.npz`` (arrays + a JSON header) at a path or into a binary
         file object; no pickle.
 
@@ -738,6 +744,15 @@ class BeliefStore:
         :meth:`freeze` does), so the file holds every executed pair. ``flush=False`` saves only
         what is credited: a checkpoint that saves those batches itself passes it, or they would
         count twice on resume.
+
+        ``include_features=False`` leaves out what the categoriser holds of individual
+        observations, for a file to publish: the ring of recent features (and their categories)
+        and, before the first fit, the held warm-up rows with their actions (which are then not
+        counted in ``n_observed``). The beliefs, centroids, counts and featuriser statistics stay.
+        Such a file loads; the loaded store categorises and hands out priors exactly as the
+        saved one, its :meth:`summary` radii and spreads are 0 until new observations arrive,
+        and its next refit waits for ``refit_every`` newly credited observations and steps on
+        those alone (a store still in its warm-up starts the warm-up again).
 
         Example:
             >>> import gymnasium as gym, io
@@ -752,6 +767,8 @@ class BeliefStore:
         if flush:
             self.flush()
         state = self.state_dict()
+        if not include_features:
+            state = _without_features(state)
         meta_keys = ("config", "featurizer", "frozen")
         meta = {
             "format": FORMAT,
@@ -940,6 +957,20 @@ def _name(path: Any) -> str:
         return repr(os.fspath(path))
     except TypeError:
         return repr(getattr(path, "name", type(path).__name__))
+
+
+def _without_features(state: dict[str, Any]) -> dict[str, Any]:
+    """A :meth:`BeliefStore.state_dict` without the observations' features (see ``save``)."""
+    out = {
+        key: value
+        for key, value in state.items()
+        if key not in ("ccf.ring", "ccf.ring_k", "ccf.pending", "pending_actions")
+    }
+    held = len(state["ccf.pending"]) if "ccf.pending" in state else 0
+    out["ccf.n_seen"] = np.array(int(state["ccf.n_seen"]) - held)
+    out["ccf.ring_pos"], out["ccf.ring_full"] = np.array(0), np.array(False)
+    out["ccf.since_refit"] = np.array(0)
+    return out
 
 
 def _prefixed(prefix: str, state: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
