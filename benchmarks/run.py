@@ -24,24 +24,12 @@ import sys
 import time
 from typing import Any
 
-from benchmarks.core.paths import REPO_ROOT
 from benchmarks.execute import Job, is_done, plan, run_local
 
 # Where callers found the runner before benchmarks.execute held it.
 from benchmarks.execute import run_job as run_job
-from benchmarks.results_data import has_published, read_manifest
+from benchmarks.reporting.results_data import published_runs
 from benchmarks.suites import SUITES, TUNED_DIR, TunedConfigError
-
-
-def published_runs(suite_name: str) -> set[tuple[str, str, int]]:
-    """(env, variant, seed) of every finished run in the suite's committed data
-    (``manifest.json`` in its results folder): a reported seed is run once, so these never run
-    again, even on a clone without the raw run folders."""
-    results_dir = SUITES[suite_name].results_dir
-    if not results_dir or not has_published(os.path.join(REPO_ROOT, results_dir)):
-        return set()
-    manifest = read_manifest(os.path.join(REPO_ROOT, results_dir))
-    return {(r["env"], r["variant"], int(r["seed"])) for r in manifest["runs"] if r["done"]}
 
 
 def run_ray(jobs: list[Job], runs_dir: str, options: Any) -> list[dict[str, Any]]:

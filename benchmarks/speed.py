@@ -46,6 +46,7 @@ import numpy as np
 from benchmarks.core.paths import REPO_ROOT
 from benchmarks.core.provenance import code_version, machine
 from benchmarks.core.stats import MIN_RUNS_FOR_CI, bootstrap_ci
+from benchmarks.run_folders import read_metrics
 
 Impl = Literal["cbd", "off", "sb3", "cleanrl"]
 CLEANRL_RUN = os.path.normpath(
@@ -304,8 +305,6 @@ def last_number(text: str, pattern: str) -> float | None:
 
 def script_result(run_dir: str) -> tuple[float | None, float | None]:
     """(SPS, final eval return) of a script's run: the ``DONE`` summary, else ``metrics.jsonl``."""
-    from benchmarks.report import read_metrics
-
     summary: dict[str, Any] = {}
     done = os.path.join(run_dir, "DONE")
     try:

@@ -13,8 +13,9 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
-from benchmarks import execute, plots, report, run, suites
+from benchmarks import execute, report, run, run_folders, suites
 from benchmarks.core import stats
+from benchmarks.reporting import builder, plots
 from benchmarks.suites import EnvSpec, Suite, Variant
 from cbd_wrappers import BeliefStore
 
@@ -96,7 +97,7 @@ def test_runner_runs_and_resumes(tmp_path: Path, tiny_suite: Suite) -> None:
     assert (dirs[1] / "DONE").exists()
     assert all(json.loads(line) for line in (dirs[1] / "metrics.jsonl").read_text().splitlines())
     # The report reads the real runs.
-    out = report.build_report(tiny_suite, str(runs_dir), str(tmp_path / "out"), reps=50)
+    out = builder.build_report(tiny_suite, str(runs_dir), str(tmp_path / "out"), reps=50)
     assert out["n_runs"] == 4 and "CartPole-v1" in out["sps_ratio"]
 
 
@@ -222,7 +223,7 @@ def test_report_on_fake_results(tmp_path: Path, monkeypatch: pytest.MonkeyPatch)
     store.save(runs_dir / "fake/CartPole-v1/cbd/seed0/beliefs.npz")
 
     out_dir = tmp_path / "out"
-    summary = report.build_report(
+    summary = builder.build_report(
         suite,
         str(runs_dir),
         str(out_dir),
@@ -320,11 +321,11 @@ def test_report_stability_and_perf(tmp_path: Path, monkeypatch: pytest.MonkeyPat
             perf=({"env": 999.0, "update": 999.0}, perf),
         )
     out_dir = tmp_path / "out"
-    summary = report.build_report(suite, str(tmp_path / "runs"), str(out_dir), reps=200)
+    summary = builder.build_report(suite, str(tmp_path / "runs"), str(out_dir), reps=200)
     assert (out_dir / "training_CartPole-v1.png").exists()  # stability suites plot episodes
 
     # One run by hand: CBD seed 0.
-    run0 = report.load_run(
+    run0 = run_folders.load_run(
         str(tmp_path / "runs" / "stab/CartPole-v1/cbd/seed0"), "CartPole-v1", "CBD", 0
     )
     assert run0 is not None
@@ -370,7 +371,7 @@ def test_report_stability_and_perf(tmp_path: Path, monkeypatch: pytest.MonkeyPat
         assert needle in text, needle
     with open(out_dir / "runs.csv", encoding="utf-8") as fh:
         rows = {(r["variant"], r["seed"]): r for r in csv.DictReader(fh)}
-    assert list(rows["CBD", "0"])[-5:] == report.STABILITY_COLUMNS
+    assert list(rows["CBD", "0"])[-5:] == builder.STABILITY_COLUMNS
     assert rows["CBD", "0"]["early_auc_train_return"] == "2.000"
     assert rows["CBD", "0"]["late_std_train_return"] == "2.000"
     assert rows["CBD", "0"]["n_late_episodes"] == "3"
@@ -379,7 +380,7 @@ def test_report_stability_and_perf(tmp_path: Path, monkeypatch: pytest.MonkeyPat
 
     # Without the suite flag: no stability section or columns; the perf section stays.
     plain = dataclasses.replace(suite, stability_stats=False)
-    summary = report.build_report(plain, str(tmp_path / "runs"), str(out_dir), reps=20)
+    summary = builder.build_report(plain, str(tmp_path / "runs"), str(out_dir), reps=20)
     text = (out_dir / "REPORT.md").read_text()
     assert summary["stability"] is None and "## Early returns" not in text
     assert "## Where the time goes" in text
@@ -398,7 +399,7 @@ def test_report_says_when_cbd_loses(tmp_path: Path, monkeypatch: pytest.MonkeyPa
     monkeypatch.setitem(suites.SUITES, "lose", suite)
     for r in suite.runs():
         write_fake_run(tmp_path / r.rel_dir, [1.0 if r.variant.name == "CBD" else 9.0], 100.0)
-    report.build_report(suite, str(tmp_path), str(tmp_path / "out"), reps=50)
+    builder.build_report(suite, str(tmp_path), str(tmp_path / "out"), reps=50)
     text = (tmp_path / "out" / "REPORT.md").read_text()
     # One env, one baseline: each family (the final score, the AUC) holds one comparison. All
     # five CBD scores below all five Base ones: 2 of the 252 splits are as far, p = 2/252.
@@ -423,7 +424,7 @@ def test_fewer_than_five_runs_print_no_ci_and_no_verdict(
     for r in suite.runs():
         final = (1.0 if r.variant.name == "CBD" else 9.0) + r.seed
         write_fake_run(tmp_path / r.rel_dir, [final] * 5, 100.0)
-    report.build_report(suite, str(tmp_path), str(tmp_path / "out"), reps=50)
+    builder.build_report(suite, str(tmp_path), str(tmp_path / "out"), reps=50)
     text = (tmp_path / "out" / "REPORT.md").read_text()
     assert "2.0 (n=3; range 1.0–3.0, no CI: n < 5)" in text
     assert "0.00 (n=3 vs 3; no CI: n < 5)" in text
@@ -468,15 +469,15 @@ def test_bootstrap_ci_is_scipys_paired_percentile_bootstrap() -> None:
 
 
 def test_auc_and_torn_lines(tmp_path: Path) -> None:
-    r = report.RunResult("E", "V", 0, "", np.array([10, 20]), np.array([2.0, 4.0]), 1.0, True)
+    r = run_folders.RunResult("E", "V", 0, "", np.array([10, 20]), np.array([2.0, 4.0]), 1.0, True)
     assert r.auc(20) == pytest.approx((10 * 2 + 10 * 3) / 20)
     path = tmp_path / "m.jsonl"
     path.write_text('{"step": 1}\n{"step": 2, "to')
-    assert report.read_metrics(str(path)) == [{"step": 1}]
+    assert run_folders.read_metrics(str(path)) == [{"step": 1}]
 
 
 def test_binned_training_curve_by_hand() -> None:
-    run = report.RunResult(
+    run = run_folders.RunResult(
         "e",
         "v",
         0,

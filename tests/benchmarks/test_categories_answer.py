@@ -1,4 +1,5 @@
-"""The fair trial's ablation question (benchmarks/ablations.py) on fake runs and by hand."""
+"""The fair trial's ablation question (benchmarks/reporting/ablations.py), on fake runs and by
+hand."""
 
 from __future__ import annotations
 
@@ -6,8 +7,9 @@ from pathlib import Path
 
 import pytest
 
-from benchmarks import report, suites
-from benchmarks.ablations import ablation_names, categories_decision
+from benchmarks import suites
+from benchmarks.reporting import builder
+from benchmarks.reporting.ablations import ablation_names, categories_decision
 from benchmarks.suites import EnvSpec, Suite, Variant
 from tests.benchmarks.test_benchmarks import write_fake_run
 
@@ -65,7 +67,7 @@ def test_report_answers_per_env(tmp_path: Path, monkeypatch: pytest.MonkeyPatch)
     for r in suite.runs():
         score = level[r.env.env_id].get(r.variant.name, low) + r.seed
         write_fake_run(tmp_path / r.rel_dir, [score] * 3, 100.0)
-    summary = report.build_report(suite, str(tmp_path), str(tmp_path / "out"), reps=200)
+    summary = builder.build_report(suite, str(tmp_path), str(tmp_path / "out"), reps=200)
     decisions = {env: summary["categories"][env]["auc"] for env in envs}
     assert decisions == {
         "CartPole-v1": "matter",

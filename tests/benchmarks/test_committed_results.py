@@ -9,8 +9,9 @@ from pathlib import Path
 
 import pytest
 
-from benchmarks import report, results_data, suites
+from benchmarks import report, suites
 from benchmarks.core.paths import REPO_ROOT
+from benchmarks.reporting import builder, results_data
 
 MAX_RESULT_BYTES = 1_000_000
 
@@ -58,7 +59,7 @@ def test_fair_mujocos_data_gives_its_runs_csv(tmp_path: Path) -> None:
     manifest, results = results_data.read_published(FAIR_MUJOCO)
     assert manifest["suite"] == "fair-mujoco" and len(results) == 60
     results = results_data.merge(results, [], suite)
-    report.write_csv(results, suite, str(tmp_path / "runs.csv"))
+    builder.write_csv(results, suite, str(tmp_path / "runs.csv"))
     assert (tmp_path / "runs.csv").read_bytes() == Path(FAIR_MUJOCO, "runs.csv").read_bytes()
     for entry in manifest["runs"]:
         assert entry["n_eval"] == 5 and entry["done"] is True

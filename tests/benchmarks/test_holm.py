@@ -1,6 +1,6 @@
 """The report's tests beside P(improvement): exact Mann–Whitney U p-values, Holm's step-down
 adjustment, and the verdict families they are adjusted in (benchmarks/core/stats.py,
-benchmarks/significance.py)."""
+benchmarks/reporting/significance.py)."""
 
 from __future__ import annotations
 
@@ -11,8 +11,9 @@ import math
 import numpy as np
 import pytest
 
-from benchmarks import significance, suites
+from benchmarks import suites
 from benchmarks.core import stats
+from benchmarks.reporting import significance
 
 
 def test_holm_by_hand() -> None:

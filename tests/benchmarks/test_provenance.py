@@ -66,10 +66,11 @@ def test_published_report_runs_are_never_run_again(tmp_path: Path, capsys) -> No
     """A clone has fair-mujoco's data but not its run folders: the runner must not start its
     reported seeds again (PROTOCOL.md: a reported seed is run once)."""
     from benchmarks import run
+    from benchmarks.reporting import results_data
 
-    assert len(run.published_runs("fair-mujoco")) == 60
+    assert len(results_data.published_runs("fair-mujoco")) == 60
     empty = tmp_path / "runs"
     assert run.main(["--suite", "fair-mujoco", "--runs-dir", str(empty), "--dry-run"]) == 0
     out = capsys.readouterr().out
     assert "60 runs, 60 already done" in out and "cbd_sac_continuous.py" not in out
-    assert run.published_runs("paper-classic") == set()  # nothing published yet
+    assert results_data.published_runs("paper-classic") == set()  # nothing published yet

@@ -1,4 +1,4 @@
-"""Results as data (benchmarks/results_data.py): publishing a suite's run folders as
+"""Results as data (benchmarks/reporting/results_data.py): publishing a suite's run folders as
 curves.csv.gz and manifest.json, and the report rebuilt from those two files alone."""
 
 from __future__ import annotations
@@ -14,7 +14,8 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
-from benchmarks import report, results_data, suites
+from benchmarks import report, suites
+from benchmarks.reporting import builder, results_data
 from benchmarks.run_folders import RunResult
 from benchmarks.suites import EnvSpec, Suite, Variant
 from cbd_wrappers import BeliefStore
@@ -250,18 +251,18 @@ def test_folders_add_to_published_runs_and_may_not_change_them(
     results_data.publish([r for r in found if r.env_id == "CartPole-v1"], "rich", str(out), "m")
     # Here only the Acrobot folders exist: the report holds both.
     shutil.rmtree(runs / "rich/CartPole-v1")
-    results, _, source = report.gather(suite, str(runs), str(out), str(out))
+    results, _, source = builder.gather(suite, str(runs), str(out), str(out))
     assert source == "runs" and [r.key for r in results] == [r.key for r in found]
     assert json.loads((out / "manifest.json").read_text())["runs"][-1]["env"] == "Acrobot-v1"
     # A published run's metrics may not change under the same name.
     with open(runs / "rich/Acrobot-v1/cbd/seed0/metrics.jsonl", "a", encoding="utf-8") as fh:
         fh.write('{"step": 301, "charts/episodic_return": 1.0}\n')
     with pytest.raises(results_data.PublishedDataError, match="a reported seed is run once"):
-        report.gather(suite, str(runs), str(out), str(out))
+        builder.gather(suite, str(runs), str(out), str(out))
     # And the data of one suite does not stand in for another's.
     other = suites.Suite("other", suite.envs, suite.variants, suite.seeds, cbd="CBD")
     with pytest.raises(results_data.PublishedDataError, match="not 'other'"):
-        report.gather(other, str(tmp_path / "none"), str(out), str(out))
+        builder.gather(other, str(tmp_path / "none"), str(out), str(out))
 
 
 def test_from_data_without_data_is_a_clear_error(
@@ -280,8 +281,8 @@ def test_the_machine_line_comes_from_the_runs_provenance() -> None:
         )
 
     recorded = [run("provenance.json"), run("provenance.json", "CPU B"), run("provenance.json")]
-    assert report.machine_line(recorded, "here") == (
+    assert builder.machine_line(recorded, "here") == (
         "as each run records it: 2 cores (CPU A), torch 2.5 (2 runs); "
         "2 cores (CPU B), torch 2.5 (1 run)"
     )
-    assert report.machine_line([*recorded, run("not recorded")], "here") == "here"
+    assert builder.machine_line([*recorded, run("not recorded")], "here") == "here"

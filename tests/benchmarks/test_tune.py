@@ -10,7 +10,7 @@ import pytest
 
 optuna = pytest.importorskip("optuna")
 
-from benchmarks import execute, run, spaces, suites, tune, tuning  # noqa: E402  # noqa: E402
+from benchmarks import execute, run, spaces, suites, tune, tuning  # noqa: E402
 
 TINY = ["--seed", "100", "--total-timesteps", "300", "--eval-every", "60", "--eval-episodes", "1"]
 

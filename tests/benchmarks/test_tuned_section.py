@@ -1,4 +1,5 @@
-"""The fair reports' tuning section (benchmarks/tuned_section.py) on exported configurations."""
+"""The fair reports' tuning section (benchmarks/reporting/tuned_section.py) on exported
+configurations."""
 
 from __future__ import annotations
 
@@ -9,8 +10,9 @@ from pathlib import Path
 
 import pytest
 
-from benchmarks import report, suites
-from benchmarks.tuned_section import own_knobs, tuned_section
+from benchmarks import suites
+from benchmarks.reporting import builder
+from benchmarks.reporting.tuned_section import own_knobs, tuned_section
 from tests.benchmarks.test_benchmarks import write_fake_run
 
 FLAGS = {
@@ -93,7 +95,7 @@ def test_tuned_report_gives_no_cbd_overhead_ratio(
     for r in suite.runs():
         write_fake_run(tmp_path / "runs" / r.rel_dir, [1.0 + r.seed, 2.0, 3.0], 100.0)
     out = tmp_path / "out"
-    report.build_report(
+    builder.build_report(
         suite, str(tmp_path / "runs"), str(out), 200, tuned_dir=str(tmp_path / "tuned")
     )
     text = (out / "REPORT.md").read_text()

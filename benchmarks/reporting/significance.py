@@ -28,8 +28,8 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import dataclass
 
-from benchmarks.ablations import ablation_names
 from benchmarks.core.stats import HOLM_ALPHA, format_p, holm_adjust, mann_whitney_p
+from benchmarks.reporting.ablations import ablation_names
 from benchmarks.suites import Suite
 
 SCORES = {"final": "final", "auc": "AUC"}

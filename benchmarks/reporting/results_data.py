@@ -52,7 +52,7 @@ import numpy as np
 
 from benchmarks.core.paths import REPO_ROOT
 from benchmarks.run_folders import RunResult, load_run, read_done, read_json
-from benchmarks.suites import Suite
+from benchmarks.suites import Suite, get_suite
 
 FORMAT = "cbd-rl-results"
 FORMAT_VERSION = 1
@@ -365,3 +365,14 @@ def merge(published: list[RunResult], found: list[RunResult], suite: Suite) -> l
             )
         by_key[r.key] = r
     return sorted(by_key.values(), key=lambda r: order[r.key])
+
+
+def published_runs(suite_name: str) -> set[tuple[str, str, int]]:
+    """(env, variant, seed) of every finished run in the suite's committed data
+    (``manifest.json`` in its results folder): a reported seed is run once, so these never run
+    again, even on a clone without the raw run folders."""
+    results_dir = get_suite(suite_name).results_dir
+    if not results_dir or not has_published(os.path.join(REPO_ROOT, results_dir)):
+        return set()
+    manifest = read_manifest(os.path.join(REPO_ROOT, results_dir))
+    return {(r["env"], r["variant"], int(r["seed"])) for r in manifest["runs"] if r["done"]}

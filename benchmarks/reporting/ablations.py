@@ -26,7 +26,7 @@ from benchmarks.core.stats import HOLM_ALPHA, MIN_RUNS_FOR_CI, format_p
 from benchmarks.suites import Suite
 
 if TYPE_CHECKING:  # significance imports this module
-    from benchmarks.significance import Comparisons
+    from benchmarks.reporting.significance import Comparisons
 
 # One ablation's entry: P(improvement) of the CBD variant over it, its CI and (n_cbd, n_ablation).
 Entry = tuple[float, tuple[float, float], tuple[int, int]]

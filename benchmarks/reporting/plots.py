@@ -95,7 +95,7 @@ def plot_training_curves(
 
 def plot_beliefs(summary: dict[str, Any], title: str, path: str) -> bool:
     """Per-category action preferences P_k(a) as a heatmap, from a store's summary
-    (:func:`benchmarks.results_data.belief_summary`); a Gaussian store draws nothing.
+    (:func:`benchmarks.reporting.results_data.belief_summary`); a Gaussian store draws nothing.
 
     Example:
         >>> import os, tempfile
