@@ -12,7 +12,7 @@ Example:
     python -m benchmarks.run --suite classic --dry-run           # print the commands only
     python -m benchmarks.run --suite classic --backend ray       # pip install "cbd-rl[ray]"
     python -m benchmarks.run --suite classic --backend ray --ray-address auto \\
-        --storage-path s3://bucket/sweeps                        # a cluster (ray_backend.py)
+        --storage-path s3://bucket/sweeps                        # a cluster (backends/ray.py)
 """
 
 from __future__ import annotations
@@ -22,22 +22,13 @@ import os
 import shlex
 import sys
 import time
-from typing import Any
 
-from benchmarks.execute import Job, is_done, plan, run_local
-
-# Where callers found the runner before benchmarks.execute held it.
-from benchmarks.execute import run_job as run_job
+from benchmarks import backends
+from benchmarks.execute import Job as Job  # re-exported: callers found the runner here
+from benchmarks.execute import is_done, plan
+from benchmarks.execute import run_job as run_job  # re-exported, as Job
 from benchmarks.reporting.results_data import published_runs
 from benchmarks.suites import SUITES, TUNED_DIR, TunedConfigError
-
-
-def run_ray(jobs: list[Job], runs_dir: str, options: Any) -> list[dict[str, Any]]:
-    """Each job a Ray Tune trial; the run folders come back through Tune's storage
-    (:mod:`benchmarks.ray_backend`)."""
-    from benchmarks import ray_backend
-
-    return ray_backend.run_suite(jobs, runs_dir, options)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -47,7 +38,6 @@ def main(argv: list[str] | None = None) -> int:
         "--runs-dir", default=None, help="root of the run dirs (default: the suite's runs_dir)"
     )
     parser.add_argument("--jobs", type=int, default=2, help="parallel runs (local backend)")
-    parser.add_argument("--backend", choices=("local", "ray"), default="local")
     parser.add_argument("--env", action="append", default=[], help="only this env id")
     parser.add_argument("--variant", action="append", default=[], help="only this variant")
     parser.add_argument("--seed", action="append", type=int, default=[], help="only this seed")
@@ -67,9 +57,7 @@ def main(argv: list[str] | None = None) -> int:
         help="accept tuned configurations from studies that did not follow PROTOCOL.md (smoke "
         "tests only; never for reported runs)",
     )
-    from benchmarks import ray_backend  # no Ray import until --backend ray runs
-
-    ray_backend.add_arguments(parser)
+    backends.add_arguments(parser)
     args = parser.parse_args(argv)
     if args.jobs < 1:
         parser.error("--jobs must be >= 1")
@@ -104,12 +92,11 @@ def main(argv: list[str] | None = None) -> int:
             print(shlex.join(job.command))  # quoted, so JSON arguments can be pasted
         return 0
     start = time.time()
-    if args.backend == "ray":
-        if args.resume_sweep:
-            todo = jobs  # the sweep knows its runs; those it finished are not run again
-        results = run_ray(todo, args.runs_dir, ray_backend.options_from(args))
-    else:
-        results = run_local(todo, args.jobs)
+    backend = backends.get_backend(args.backend)
+    options = backend.options_from(args)
+    if getattr(options, "resume", False):
+        todo = jobs  # a resumed sweep knows its runs; those it finished are not run again
+    results = backend.run_suite(todo, args.runs_dir, options)
     failed = [r for r in results if r["status"] not in ("ok", "skipped")]
     print(f"finished in {time.time() - start:.0f}s; {len(failed)} failed")
     for r in failed:

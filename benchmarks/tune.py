@@ -19,6 +19,7 @@ from __future__ import annotations
 import argparse
 import sys
 
+from benchmarks import backends
 from benchmarks.spaces import SPACES
 from benchmarks.suites import TUNED_DIR
 from benchmarks.tuning import (
@@ -29,11 +30,9 @@ from benchmarks.tuning import (
     export,
     settings_for,
     study_name,
-    tune,
 )
 
 
-# ---------------------------------------------------------------------------- CLI
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--env", help="env id of the study, e.g. CartPole-v1")
@@ -50,15 +49,10 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--eval-episodes", type=int, default=0, help="override eval episodes")
     parser.add_argument("--export", action="store_true", help="write the best configurations")
     parser.add_argument("--out-dir", default=TUNED_DIR, help="where --export writes")
-    parser.add_argument(
-        "--backend",
-        choices=("local", "ray"),
-        default="local",
-        help="ray: the study on Ray Tune, Optuna as its search algorithm (benchmarks.ray_backend)",
+    backends.add_arguments(
+        parser,
+        help="ray: the study on Ray Tune, Optuna as its search algorithm (benchmarks.backends.ray)",
     )
-    from benchmarks import ray_backend  # no Ray import until --backend ray runs
-
-    ray_backend.add_arguments(parser)
     args = parser.parse_args(argv)
     if args.export:
         names = (study_name(args.env, args.variant),) if args.env and args.variant else ()
@@ -75,13 +69,10 @@ def main(argv: list[str] | None = None) -> int:
     if settings.total_timesteps < 5 * settings.eval_every:
         parser.error("an AUC needs at least 5 evaluations: --eval-every <= budget / 5")
     trials = args.trials or PLANS[settings.suite].trials
-    if args.backend == "ray":
-        options = ray_backend.options_from(args)
-        study = ray_backend.tune_study(
-            settings, trials, args.storage, args.runs_dir, args.jobs, options
-        )
-    else:
-        study = tune(settings, trials, args.storage, args.runs_dir, args.jobs)
+    backend = backends.get_backend(args.backend)
+    study = backend.tune_study(
+        settings, trials, args.storage, args.runs_dir, backend.options_from(args)
+    )
     print(
         f"{study.study_name}: {len(counted(study.trials))} trials, best {study.best_value:.2f} "
         f"(trial {study.best_trial.number})"

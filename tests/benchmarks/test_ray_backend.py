@@ -1,4 +1,4 @@
-"""``--backend ray`` (benchmarks/ray_backend.py): suite runs and tuning trials as Ray Tune
+"""``--backend ray`` (benchmarks/backends/ray.py): suite runs and tuning trials as Ray Tune
 trials whose run folders come back through Tune's storage.
 
 The default set runs a two-run sweep on a local single-node Ray. The slow ones start a real
@@ -25,7 +25,7 @@ pytest.importorskip("ray.tune", reason="Ray Tune is not installed (pip install '
 pytest.importorskip("optuna", reason="optuna is not installed (pip install 'cbd-rl[tune]')")
 
 from benchmarks import run, suites  # noqa: E402
-from benchmarks.ray_backend import RAY_MISSING, SweepOptions, experiment_name  # noqa: E402
+from benchmarks.backends.ray import RAY_MISSING, SweepOptions, experiment_name  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[2]
 IP = "127.0.0.2"  # loopback; Ray replaces 127.0.0.1 with the machine's outward address

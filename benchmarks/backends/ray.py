@@ -15,7 +15,7 @@ for a suite, ``<env>/<variant>/trial<n>/seed<k>`` for a study), as soon as the t
 
 * A failed trial is retried (``--max-failures``) from its latest checkpoint: finished seeds are
   kept, a run with a script checkpoint is continued with ``--resume``
-  (:func:`benchmarks.run.run_job`), any other unfinished run starts again.
+  (:func:`benchmarks.execute.run_job`), any other unfinished run starts again.
 * A killed sweep continues with ``--resume-sweep`` (``Tuner.restore``): finished trials are not
   run again. Without it, a sweep whose name is taken gets the next free name (``<name>-2``, ...).
 * The code travels with the job (Ray's ``runtime_env`` ``working_dir``, the repository without
@@ -47,6 +47,7 @@ from collections.abc import Callable
 from dataclasses import asdict, dataclass, replace
 from typing import Any, TypeVar
 
+from benchmarks import tuning
 from benchmarks.core.paths import REPO_ROOT
 from benchmarks.execute import Job, is_done, run_job
 from benchmarks.run_folders import load_run
@@ -69,7 +70,8 @@ class SweepOptions:
     ``address`` is ``ray.init``'s (``None``: a local Ray started for the sweep, ``"auto"``: the
     cluster started on this node with ``ray start``); ``storage_path`` a folder or URI;
     ``name`` the experiment's name under it; ``resume`` restores the latest experiment of that
-    name; ``poll_s`` is how often a trial looks for new script checkpoints to upload.
+    name; ``poll_s`` is how often a trial looks for new script checkpoints to upload; ``jobs``
+    is how many seeds of a tuning trial run at once (the trial's CPUs; a suite's run takes one).
     """
 
     address: str | None = None
@@ -81,6 +83,7 @@ class SweepOptions:
     poll_s: float = 5.0
     ship_code: bool = True
     num_cpus: int | None = None
+    jobs: int = 1
 
     @property
     def storage(self) -> str:
@@ -163,6 +166,7 @@ def options_from(args: Any) -> SweepOptions:
         ship_code=not args.no_ship_code,
         num_cpus=args.ray_num_cpus,
         poll_s=args.ray_poll_s,
+        jobs=args.jobs,
     )
 
 
@@ -266,7 +270,7 @@ def _final_metrics(job: Job) -> dict[str, float]:
 
 
 def run_trainable(config: dict[str, Any]) -> None:
-    """One run of a suite as a Tune trial (``config["job"]``: a :class:`~benchmarks.run.Job`
+    """One run of a suite as a Tune trial (``config["job"]``: a :class:`~benchmarks.execute.Job`
     planned on the driver). Raises when the script fails, so Tune retries it."""
 
     root = code_root()
@@ -302,7 +306,7 @@ def run_trainable(config: dict[str, Any]) -> None:
 
 
 def _define_by_run(trial: Any, variant: str) -> dict[str, Any]:
-    """OptunaSearch's space: tune.py's :func:`~benchmarks.tune.suggest` for ``variant``; the
+    """OptunaSearch's space: :func:`benchmarks.spaces.suggest` for ``variant``; the
     Optuna trial number travels as a constant of the config."""
     suggest(trial, variant)
     return {"number": getattr(trial, "ot_trial", trial).number}
@@ -311,7 +315,7 @@ def _define_by_run(trial: Any, variant: str) -> dict[str, Any]:
 def tune_trainable(config: dict[str, Any], settings: dict[str, Any], n_jobs: int = 1) -> None:
     """One tuning trial as a Tune trial: the configuration of ``config``'s Optuna parameters
     (rebuilt with tune.py's search space), run on the study's tuning seeds by
-    :func:`benchmarks.tune.run_trial` and scored by its mean AUC (``auc``; NaN when a seed
+    :func:`benchmarks.tuning.run_trial` and scored by its mean AUC (``auc``; NaN when a seed
     failed, which fails the trial as in the local tuner)."""
     import optuna
 
@@ -602,21 +606,18 @@ def tune_study(
     trials: int,
     storage: str,
     runs_dir: str,
-    n_jobs: int,
     options: SweepOptions,
 ) -> Any:
-    """Run the study ``settings`` (a :class:`benchmarks.tune.StudySettings`) on Ray Tune until
+    """Run the study ``settings`` (a :class:`benchmarks.tuning.StudySettings`) on Ray Tune until
     ``trials`` trials count, one trial at a time unless ``options.concurrency`` says otherwise
     (one at a time draws the same configurations as the local tuner); return the study."""
     import optuna
 
-    from benchmarks import tuning as local
-
     optuna.logging.set_verbosity(optuna.logging.WARNING)
-    local.ensure_sqlite_dir(storage)
-    sampler = local.sampler_for(settings, storage)  # seeded as the local tuner seeds it
-    study = local.open_study(settings, storage, requeue=not options.resume)
-    todo = trials - len(local.counted(study.get_trials(deepcopy=False)))
+    tuning.ensure_sqlite_dir(storage)
+    sampler = tuning.sampler_for(settings, storage)  # seeded as the local tuner seeds it
+    study = tuning.open_study(settings, storage, requeue=not options.resume)
+    todo = trials - len(tuning.counted(study.get_trials(deepcopy=False)))
     if todo <= 0 and not options.resume:
         return study
     variant = get_suite(settings.suite).variant(settings.variant)
@@ -624,6 +625,7 @@ def tune_study(
     ray = connect(options, _excludes(runs_dir, options.storage))
     from ray import tune
 
+    n_jobs = options.jobs
     try:
         base = options.name or f"tune-{settings.env_id.replace('/', '-')}-{variant.slug}"
         name = experiment_name(options.storage, base, options.resume)
