@@ -13,8 +13,11 @@ that a checkpoint can hold (``state_dict`` / ``load_state_dict``, validated):
     computed online for N envs. A pair waits until its G is known: H rewards after it (its own
     included) have arrived, or its episode ended. So at most H pairs per env are ever pending
     (a ring of H slots per env) and memory is O(H·N) whatever the run's length.
-    :func:`discounted_returns` is the same quantity for a whole (T, N) block at once (for
-    rollouts, and as the reference the tests hold the streaming version to).
+    :meth:`PendingReturns.push` takes one vector step; :meth:`PendingReturns.push_block` a
+    (T, N) batch of steps in one vectorised pass, with the same result bit for bit: the way
+    for a caller that already batches its pairs, since its cost is per batch (a loop over the
+    H offsets), not per step. :func:`discounted_returns` is the same quantity for a whole
+    (T, N) block with nothing pending (for rollouts, and the reference for the tests).
 
 :class:`OutcomeCredit` (b, c)
     A running baseline m_k per category (an exponential moving average of the returns credited
@@ -221,10 +224,15 @@ class PendingReturns:
         self.n_envs = _check_int("n_envs", n_envs, 1)
         self.horizon = _check_int("horizon", horizon, 1)
         self.gamma = _check_gamma(gamma)
-        self._discounts = _discounts(self.gamma, self.horizon)
-        self._slots = np.arange(self.horizon)
+        h = self.horizon
+        self._slots = np.arange(h)
+        # _discount[new, s] = γ^age of the pair in slot s when the newest pair is in slot
+        # ``new`` (age (new − s) mod H): one gather a step instead of building the ages.
+        self._discount = _discounts(self.gamma, h)[(self._slots[:, None] - self._slots) % h]
         self._all = np.arange(self.n_envs)
-        self._returns = np.zeros((self.horizon, self.n_envs), dtype=np.float64)
+        # Env-major rings: row e holds env e's H slots.
+        self._returns = np.zeros((self.n_envs, h), dtype=np.float64)
+        self._rewards = np.zeros((self.n_envs, h), dtype=np.float64)  # each pair's own reward
         self._head = np.zeros(self.n_envs, dtype=np.int64)  # slot of each env's oldest pair
         self._count = np.zeros(self.n_envs, dtype=np.int64)
         self._payload: dict[str, np.ndarray] = {}
@@ -237,17 +245,20 @@ class PendingReturns:
     def __len__(self) -> int:
         return int(self._count.sum())
 
-    def _check_payload(self, payload: dict[str, Any] | None) -> dict[str, np.ndarray]:
-        """The payload as arrays; while pairs are pending it must have their layout (keys, row
-        shapes, dtypes); with none pending a new layout is taken."""
+    def _check_payload(
+        self, payload: dict[str, Any] | None, lead: tuple[int, ...]
+    ) -> dict[str, np.ndarray]:
+        """The payload as arrays of shape ``(*lead, ...)``; while pairs are pending it must have
+        their layout (keys, row shapes, dtypes); with none pending a new layout is taken."""
         if payload is None:
             payload = {}
         arrays = {str(name): np.asarray(value) for name, value in payload.items()}
+        m = len(lead)
         for name, value in arrays.items():
-            if value.ndim == 0 or value.shape[0] != self.n_envs:
+            if value.shape[:m] != lead:
                 raise ValueError(
-                    f"payload {name!r} must have one row per env, ({self.n_envs}, ...), "
-                    f"got shape {value.shape}"
+                    f"payload {name!r} must have one row per pair, ({', '.join(map(str, lead))}, "
+                    f"...), got shape {value.shape}"
                 )
         if not self._count.any():
             return arrays
@@ -258,25 +269,25 @@ class PendingReturns:
             )
         for name, value in arrays.items():
             ring = self._payload[name]
-            if value.shape[1:] != ring.shape[2:] or not np.can_cast(
-                value.dtype, ring.dtype, "same_kind"
+            if value.shape[m:] != ring.shape[2:] or (
+                value.dtype != ring.dtype and not np.can_cast(value.dtype, ring.dtype, "same_kind")
             ):
                 raise ValueError(
-                    f"payload {name!r} has rows {value.shape[1:]} of {value.dtype}, but the "
+                    f"payload {name!r} has rows {value.shape[m:]} of {value.dtype}, but the "
                     f"pending pairs have {ring.shape[2:]} of {ring.dtype}"
                 )
         return arrays
 
-    def _layout(self, arrays: dict[str, np.ndarray]) -> None:
+    def _layout(self, arrays: dict[str, np.ndarray], m: int) -> None:
         """Allocate the payload rings for a new layout (only ever with no pair pending)."""
         same = set(arrays) == set(self._payload) and all(
-            value.shape[1:] == self._payload[name].shape[2:]
+            value.shape[m:] == self._payload[name].shape[2:]
             and value.dtype == self._payload[name].dtype
             for name, value in arrays.items()
         )
         if not same:
             self._payload = {
-                name: np.zeros((self.horizon, *value.shape), dtype=value.dtype)
+                name: np.zeros((self.n_envs, self.horizon, *value.shape[m:]), dtype=value.dtype)
                 for name, value in arrays.items()
             }
 
@@ -293,35 +304,172 @@ class PendingReturns:
         ``rewards`` (N,) finite floats; ``terminated``, ``truncated`` and ``active`` (N,)
         booleans (``active=None``: every env).
         """
-        n = self.n_envs
+        n, h = self.n_envs, self.horizon
         r = _finite("rewards", rewards, (n,))
         term = _flags("terminated", terminated, n)
         trunc = _flags("truncated", truncated, n)
-        cols = self._all if active is None else np.flatnonzero(_flags("active", active, n))
-        arrays = self._check_payload(payload)
+        every = active is None
+        cols = self._all if every else np.flatnonzero(_flags("active", active, n))
+        arrays = self._check_payload(payload, (n,))
         if not len(cols):
             return self._empty()
         if not self._count.any():
-            self._layout(arrays)
-        h = self.horizon
+            self._layout(arrays, 1)
+        if not every:
+            r, term, trunc = r[cols], term[cols], trunc[cols]
         head, count = self._head[cols], self._count[cols]
         new = (head + count) % h  # the new pair's slot: free, since count <= H - 1
         for name, value in arrays.items():
-            self._payload[name][new, cols] = value[cols]
-        self._returns[new, cols] = 0.0
+            self._payload[name][cols, new] = value if every else value[cols]
+        self._rewards[cols, new] = r
+        self._returns[cols, new] = 0.0
+        # Every pending pair of an env gains γ^age·r (the same product, in the same order, as
+        # discounted_returns). Free slots gain it too and are never read: a slot is zeroed
+        # when a pair takes it, and the state_dict holds the pending slots only.
+        if every:
+            self._returns += self._discount[new] * r[:, None]
+        else:
+            self._returns[cols] += self._discount[new] * r[:, None]
         count = count + 1
-        age = (new[None, :] - self._slots[:, None]) % h  # (H, C): 0 for the new pair
-        live = age < count[None, :]
-        self._returns[:, cols] += np.where(live, self._discounts[age] * r[cols][None, :], 0.0)
-        ended = term[cols] | trunc[cols]
-        full = ~ended & (count == h)
-        offsets = self._slots[None, :]  # (1, H): offset from the oldest pair
-        out = (ended[:, None] & (offsets < count[:, None])) | (full[:, None] & (offsets == 0))
-        row, offset = np.nonzero(out)  # env-major, oldest first
-        cut = (trunc[cols] & ~term[cols])[row] & (count[row] - offset < h)
-        released = self._gather(cols[row], (head[row] + offset) % h, count[row] - offset, cut)
-        self._count[cols] = np.where(ended, 0, np.where(full, h - 1, count))
-        self._head[cols] = np.where(ended, 0, np.where(full, (head + 1) % h, head))
+        ended = term | trunc
+        if not ended.any():  # the usual step: at most the oldest pair of each env is complete
+            full = np.flatnonzero(count == h)
+            released = (
+                self._release(cols[full], head[full], np.full(len(full), h), None)
+                if len(full)
+                else self._empty()
+            )
+            count[full] = h - 1
+            head[full] = (head[full] + 1) % h
+        else:
+            full = ~ended & (count == h)
+            offsets = self._slots[None, :]  # (1, H): offset from the oldest pair
+            out = (ended[:, None] & (offsets < count[:, None])) | (full[:, None] & (offsets == 0))
+            row, offset = np.nonzero(out)  # env-major, oldest first
+            lengths = (count[row] - offset).astype(np.int64)
+            cut = (trunc & ~term)[row] & (lengths < h)
+            released = self._release(cols[row], (head[row] + offset) % h, lengths, cut)
+            count = np.where(ended, 0, np.where(full, h - 1, count))
+            head = np.where(ended, 0, np.where(full, (head + 1) % h, head))
+        self._count[cols] = count
+        self._head[cols] = head
+        return released
+
+    def push_block(
+        self,
+        rewards: Any,
+        terminated: Any,
+        truncated: Any,
+        active: Any = None,
+        payload: dict[str, Any] | None = None,
+    ) -> Released:
+        """:meth:`push` for T steps at once, time-major: the same pairs released with the same
+        returns, bit for bit, in one vectorised pass (a loop over the H offsets, none over
+        steps or samples), so a caller that already holds a batch of pairs (the wrappers'
+        ``PairRows``) pays per batch, not per step.
+
+        ``rewards``, ``terminated``, ``truncated`` and ``active`` are (T, N) and the payload
+        arrays (T, N, ...). The release order is by env, then oldest first (a pair pending from
+        an earlier call before this block's). Bad input raises ``ValueError`` before anything
+        changes.
+
+        Example:
+            >>> import numpy as np
+            >>> p = PendingReturns(n_envs=2, horizon=2, gamma=0.5)
+            >>> r = np.array([[1.0, 10.0], [2.0, 20.0], [4.0, 40.0]])
+            >>> end = np.array([[False, False], [False, True], [False, False]])
+            >>> out = p.push_block(r, np.zeros((3, 2), bool), end)
+            >>> out.envs.tolist(), out.returns.tolist(), out.cut.tolist()
+            ([0, 0, 1, 1], [2.0, 4.0, 20.0, 20.0], [False, False, False, True])
+            >>> p.pending.tolist()  # env 0 waits with r = 4, env 1 with r = 40
+            [1, 1]
+        """
+        n, h = self.n_envs, self.horizon
+        r = np.asarray(rewards, dtype=np.float64)
+        if r.ndim != 2 or r.shape[1] != n:
+            raise ValueError(f"rewards must have shape (T, {n}), got {r.shape}")
+        t = r.shape[0]
+        r = _finite("rewards", r, (t, n))
+        term = _flags("terminated", np.ravel(terminated), t * n).reshape(t, n)
+        trunc = _flags("truncated", np.ravel(truncated), t * n).reshape(t, n)
+        if np.shape(terminated) != (t, n) or np.shape(truncated) != (t, n):
+            raise ValueError(f"terminated and truncated must have shape ({t}, {n})")
+        act = np.ones((t, n), dtype=bool)
+        if active is not None:
+            if np.shape(active) != (t, n):
+                raise ValueError(f"active must have shape ({t}, {n}), got {np.shape(active)}")
+            act = _flags("active", np.ravel(active), t * n).reshape(t, n)
+        arrays = self._check_payload(payload, (t, n))
+        if not act.any():
+            return self._empty()
+        if not self._count.any():
+            self._layout(arrays, 2)
+        envs = self._all[None, :]
+        # Each env's sequence: its pending pairs (right-justified in P = H − 1 rows), then its
+        # active block steps, moved up in order (a stable sort puts the inactive ones last).
+        p_rows = h - 1
+        order = np.argsort(~act, axis=0, kind="stable")
+        n_active = act.sum(axis=0)
+        carry = np.arange(p_rows)[:, None] - (p_rows - self._count)[None, :]  # index in carry
+        carry_slots = (self._head[None, :] + np.maximum(carry, 0)) % h
+        valid = np.concatenate([carry >= 0, np.arange(t)[:, None] < n_active[None, :]])
+        seq_r = np.concatenate([self._rewards[envs, carry_slots], r[order, envs]])
+        seq_term = np.concatenate([np.zeros((p_rows, n), bool), term[order, envs]])
+        seq_trunc = np.concatenate([np.zeros((p_rows, n), bool), trunc[order, envs]])
+        ends = seq_term | seq_trunc
+        m = p_rows + t
+        returns = np.zeros((m, n), dtype=np.float64)
+        lengths = np.zeros((m, n), dtype=np.int64)
+        alive = valid.copy()
+        by_term = np.zeros((m, n), dtype=bool)
+        by_trunc = np.zeros((m, n), dtype=bool)
+        discounts = _discounts(self.gamma, h)
+        for j in range(min(h, m)):
+            live = alive[: m - j] & valid[j:]
+            returns[: m - j] += np.where(live, discounts[j] * seq_r[j:], 0.0)
+            lengths[: m - j] += live
+            by_term[: m - j] |= live & seq_term[j:]
+            by_trunc[: m - j] |= live & seq_trunc[j:]
+            alive[: m - j] = live & ~ends[j:]
+        done = valid & ((lengths == h) | by_term | by_trunc)
+        waiting = valid & ~done  # the trailing steps of each env, fewer than H
+
+        def rows_of(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+            env, row = np.nonzero(mask.T)  # env-major, oldest first
+            return row, env
+
+        def payload_at(row: np.ndarray, env: np.ndarray) -> dict[str, np.ndarray]:
+            old = row < p_rows
+            out = {}
+            for name, ring in self._payload.items():
+                value = np.empty((len(row), *ring.shape[2:]), dtype=ring.dtype)
+                value[old] = ring[env[old], carry_slots[row[old], env[old]]]
+                new = ~old
+                value[new] = arrays[name][order[row[new] - p_rows, env[new]], env[new]]
+                out[name] = value
+            return out
+
+        row, env = rows_of(done)
+        cut = by_trunc[row, env] & ~by_term[row, env] & (lengths[row, env] < h)
+        released = Released(
+            env.astype(np.int64),
+            returns[row, env],
+            lengths[row, env],
+            cut,
+            payload_at(row, env),
+        )
+        # The new pending pairs, oldest in slot 0.
+        row, env = rows_of(waiting)
+        count = waiting.sum(axis=0)
+        slot = np.arange(len(row)) - (np.cumsum(count) - count)[env]
+        kept = payload_at(row, env)
+        kept_r, kept_g = seq_r[row, env], returns[row, env]
+        for name, ring in self._payload.items():
+            ring[env, slot] = kept[name]
+        self._rewards[env, slot] = kept_r
+        self._returns[env, slot] = kept_g
+        self._head[:] = 0
+        self._count[:] = count
         return released
 
     def cut(self, envs: Any = None) -> Released:
@@ -354,30 +502,41 @@ class PendingReturns:
         out = self._slots[None, :] < count[:, None]
         row, offset = np.nonzero(out)
         h = self.horizon
-        released = self._gather(
-            cols[row],
+        released = self._release(
+            cols[row].astype(np.int64),
             (self._head[cols][row] + offset) % h,
-            count[row] - offset,
+            (count[row] - offset).astype(np.int64),
             np.ones(len(row), dtype=bool),
         )
         self._count[cols] = 0
         self._head[cols] = 0
         return released
 
-    def _gather(
-        self, envs: np.ndarray, slots: np.ndarray, lengths: np.ndarray, cut: np.ndarray
+    def _release(
+        self, envs: np.ndarray, slots: np.ndarray, lengths: np.ndarray, cut: np.ndarray | None
     ) -> Released:
+        """The pairs in ``slots`` of ``envs`` (copies; the caller frees the slots)."""
         return Released(
-            envs.astype(np.int64),
-            self._returns[slots, envs],  # fancy indexing: a copy
-            lengths.astype(np.int64),
-            cut,
-            {name: ring[slots, envs] for name, ring in self._payload.items()},
+            envs,  # int64 already: every caller's is a fresh index array
+            self._returns[envs, slots],  # fancy indexing: a copy
+            lengths,
+            np.zeros(len(envs), dtype=bool) if cut is None else cut,
+            {name: ring[envs, slots] for name, ring in self._payload.items()},
         )
 
     def _empty(self) -> Released:
         nothing = np.zeros(0, dtype=np.int64)
-        return self._gather(nothing, nothing, nothing, np.zeros(0, dtype=bool))
+        return Released(
+            nothing,
+            np.zeros(0),
+            nothing,
+            np.zeros(0, dtype=bool),
+            {name: ring[nothing, nothing] for name, ring in self._payload.items()},
+        )
+
+    def _live_slots(self, head: np.ndarray, count: np.ndarray) -> np.ndarray:
+        """(N, H) bool: the slots that hold a pending pair."""
+        return (self._slots[None, :] - head[:, None]) % self.horizon < count[:, None]
 
     def state_dict(self) -> dict[str, np.ndarray]:
         """The pending pairs and their partial returns as plain arrays (npz-ready, no pickle).
@@ -386,7 +545,8 @@ class PendingReturns:
         state = {
             "config": np.array([self.n_envs, self.horizon], dtype=np.int64),
             "gamma": np.array(self.gamma, dtype=np.float64),
-            "returns": self._returns.copy(),
+            "returns": np.where(self._live_slots(self._head, self._count), self._returns, 0.0),
+            "rewards": np.where(self._live_slots(self._head, self._count), self._rewards, 0.0),
             "head": self._head.copy(),
             "count": self._count.copy(),
         }
@@ -400,6 +560,7 @@ class PendingReturns:
             config = np.asarray(state["config"]).tolist()
             gamma = float(np.asarray(state["gamma"]))
             returns = np.array(state["returns"], dtype=np.float64)
+            rewards = np.array(state["rewards"], dtype=np.float64)
             head = np.array(state["head"])
             count = np.array(state["count"])
         except (KeyError, TypeError, ValueError) as exc:
@@ -409,23 +570,27 @@ class PendingReturns:
                 f"pending-returns state is for n_envs, horizon = {config} and gamma = {gamma}, "
                 f"not [{n}, {h}] and {self.gamma}"
             )
-        if returns.shape != (h, n) or head.shape != (n,) or count.shape != (n,):
+        if returns.shape != (n, h) or rewards.shape != (n, h):
+            raise ValueError("pending-returns state has arrays of the wrong shape")
+        if head.shape != (n,) or count.shape != (n,):
             raise ValueError("pending-returns state has arrays of the wrong shape")
         if head.dtype.kind not in "iu" or count.dtype.kind not in "iu":
             raise ValueError("pending-returns head and count must be integers")
-        if not np.isfinite(returns).all():
-            raise ValueError("pending-returns state holds NaN or inf returns")
+        if not (np.isfinite(returns).all() and np.isfinite(rewards).all()):
+            raise ValueError("pending-returns state holds NaN or inf returns or rewards")
         if (head < 0).any() or (head >= h).any() or (count < 0).any() or (count >= h).any():
             raise ValueError(f"pending-returns head and count must lie in [0, {h})")
         payload = {}
         for key, value in state.items():
             if key.startswith("payload."):
                 ring = np.array(value)
-                if ring.ndim < 2 or ring.shape[:2] != (h, n):
-                    raise ValueError(f"pending-returns {key} must be ({h}, {n}, ...)")
+                if ring.ndim < 2 or ring.shape[:2] != (n, h):
+                    raise ValueError(f"pending-returns {key} must be ({n}, {h}, ...)")
                 payload[key[len("payload.") :]] = ring
-        self._returns = returns
         self._head, self._count = head.astype(np.int64), count.astype(np.int64)
+        live = self._live_slots(self._head, self._count)
+        self._returns = np.where(live, returns, 0.0)
+        self._rewards = np.where(live, rewards, 0.0)
         self._payload = payload
 
 
@@ -511,6 +676,32 @@ class OutcomeCredit:
         return k.astype(np.int64), _finite("returns", returns, k.shape)
 
     def _step(self, k: np.ndarray, g: np.ndarray) -> tuple[np.ndarray, _BaselineState]:
+        """The weights of a batch and the state after it (nothing is changed here)."""
+        if len(k) == 1:
+            return self._step_one(int(k[0]), float(g[0]))
+        return self._step_many(k, g)
+
+    def _step_one(self, k: int, g: float) -> tuple[np.ndarray, _BaselineState]:
+        """:meth:`_step_many` for one pair, in scalars: the same operations, the same bits."""
+        state, keep, rate = self._state, 1.0 - self.rate, self.rate
+        mean_k, power_k = float(state.mean[k]), float(state.power[k])
+        advantage = g - (mean_k / (1.0 - power_k) if power_k < 1.0 else g)
+        mean, power = state.mean.copy(), state.power.copy()
+        mean[k] = mean_k * keep + rate * g
+        power[k] = power_k * keep
+        sq, sq_power, z = state.sq, state.sq_power, advantage
+        if self.normalize:
+            sq = sq * keep + rate * (advantage * advantage)
+            sq_power = sq_power * keep
+            s = math.sqrt(sq / (1.0 - sq_power))
+            z = advantage / s if s > 0.0 else 0.0
+        return self._weights(np.array([z])), _BaselineState(mean, power, sq, sq_power)
+
+    def _weights(self, z: np.ndarray) -> np.ndarray:
+        # exp below its overflow (e^700 ≈ 1e304), then the clip: w_min and w_max exactly.
+        return np.clip(np.exp(np.minimum(z / self.temperature, 700.0)), self.w_min, self.w_max)
+
+    def _step_many(self, k: np.ndarray, g: np.ndarray) -> tuple[np.ndarray, _BaselineState]:
         state, keep, n_cat = self._state, 1.0 - self.rate, self.n_categories
         counts = np.bincount(k, minlength=n_cat)
         seen = state.power < 1.0
@@ -531,13 +722,13 @@ class OutcomeCredit:
         z = advantage
         if self.normalize and len(k):
             age = np.arange(len(k) - 1, -1, -1)
-            sq = sq * keep ** len(k) + float(np.sum(self.rate * keep**age * advantage**2))
+            sq = sq * keep ** len(k) + float(
+                np.sum(self.rate * keep**age * (advantage * advantage))
+            )
             sq_power = sq_power * keep ** len(k)
             s = math.sqrt(sq / (1.0 - sq_power))
             z = advantage / s if s > 0.0 else np.zeros_like(advantage)
-        # exp below its overflow (e^700 ≈ 1e304), then the clip: w_min and w_max exactly.
-        weights = np.clip(np.exp(np.minimum(z / self.temperature, 700.0)), self.w_min, self.w_max)
-        return weights, _BaselineState(mean, power, sq, sq_power)
+        return self._weights(z), _BaselineState(mean, power, sq, sq_power)
 
     def weights(self, categories: Any, returns: Any) -> np.ndarray:
         """(B,) float64 weights of pairs with these categories and returns; nothing changes."""

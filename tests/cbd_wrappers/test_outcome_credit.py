@@ -484,3 +484,96 @@ def test_outcome_weights_are_bounded_and_infinite_temperature_is_frequency(
         outcome.update(k, a, weights=ones)
     assert np.array_equal(freq.counts, outcome.counts)
     assert np.isfinite(credit.baseline()[credit.state_dict()["power"] < 1]).all()
+
+
+@settings(max_examples=100, deadline=None)
+@given(
+    pairs=st.lists(st.tuples(st.integers(0, 2), st.floats(-1e3, 1e3)), min_size=1, max_size=30),
+    normalize=st.booleans(),
+    rate=st.sampled_from([0.01, 0.3, 1.0]),
+)
+def test_one_pair_path_is_the_batch_path_bit_for_bit(pairs, normalize, rate) -> None:
+    fast = OutcomeCredit(3, rate=rate, normalize=normalize)
+    slow = OutcomeCredit(3, rate=rate, normalize=normalize)
+    for k, g in pairs:
+        k, g = np.array([k]), np.array([g])
+        w_fast = fast.credit(k, g)
+        w_slow, slow._state = slow._step_many(k, g)  # the batch code, for a batch of one
+        assert np.array_equal(w_fast, w_slow)
+        for key, value in fast.state_dict().items():
+            assert np.array_equal(value, slow.state_dict()[key]), key
+
+
+@settings(max_examples=150, deadline=None)
+@given(
+    horizon=st.integers(1, 5),
+    gamma=st.sampled_from([0.0, 0.5, 0.9, 1.0]),
+    n_envs=st.integers(1, 3),
+    data=st.data(),
+)
+def test_blocks_release_what_steps_release_bit_for_bit(horizon, gamma, n_envs, data) -> None:
+    t = data.draw(st.integers(1, 24))
+    size = t * n_envs
+    floats = st.lists(st.floats(-10, 10), min_size=size, max_size=size)
+    bools = st.lists(st.booleans(), min_size=size, max_size=size)
+    rewards = np.array(data.draw(floats)).reshape(t, n_envs)
+    term = np.array(data.draw(bools)).reshape(t, n_envs)
+    trunc = np.array(data.draw(bools)).reshape(t, n_envs)
+    active = ~np.array(data.draw(bools)).reshape(t, n_envs) | (np.arange(t) == 0)[:, None]
+    stamp = np.broadcast_to(np.arange(t)[:, None], (t, n_envs))
+    cuts = sorted(set(data.draw(st.lists(st.integers(1, t), max_size=5))) | {t})
+
+    def collect(out, into):
+        for e, step, g, h, c in zip(
+            out.envs, out.payload["t"], out.returns, out.lengths, out.cut, strict=True
+        ):
+            assert (e, step) not in into
+            into[(int(e), int(step))] = (g, h, c)
+
+    steps, blocks = {}, {}
+    a, b = PendingReturns(n_envs, horizon, gamma), PendingReturns(n_envs, horizon, gamma)
+    for i in range(t):
+        out = a.push(rewards[i], term[i], trunc[i], active[i], payload={"t": stamp[i]})
+        collect(out, steps)
+    start = 0
+    for stop in cuts:
+        sl = slice(start, stop)
+        if stop - start == 1 and data.draw(st.booleans()):  # mixing the two calls
+            out = b.push(rewards[start], term[start], trunc[start], active[start],
+                         payload={"t": stamp[start]})  # fmt: skip
+        else:
+            out = b.push_block(rewards[sl], term[sl], trunc[sl], active[sl],
+                               payload={"t": stamp[sl]})  # fmt: skip
+        assert (b.pending <= horizon - 1).all()
+        collect(out, blocks)
+        start = stop
+    assert a.pending.tolist() == b.pending.tolist()
+    collect(a.cut(), steps)
+    collect(b.cut(), blocks)
+    assert (
+        steps.keys()
+        == blocks.keys()
+        == {(e, i) for i in range(t) for e in range(n_envs) if active[i, e]}
+    )
+    for key, (g, h, c) in steps.items():
+        assert blocks[key] == (g, h, c), key  # exact: the same additions in the same order
+
+
+def test_block_input_is_validated_before_anything_changes() -> None:
+    p = PendingReturns(n_envs=2, horizon=3, gamma=0.5)
+    push(p, [1.0, 1.0], payload={"k": np.array([1, 2])})
+    before = p.state_dict()
+    z = np.zeros((2, 2), bool)
+    for args, kw, match in [
+        ((np.ones((2, 3)), z, z), {}, "shape"),
+        ((np.full((2, 2), np.nan), z, z), {}, "finite"),
+        ((np.ones((2, 2)), np.zeros((2, 3), bool), z), {}, "shape"),
+        ((np.ones((2, 2)), z, z), {"active": np.ones(2, bool)}, "active"),
+        ((np.ones((2, 2)), z, z), {"payload": {"k": np.ones((2, 2))}}, "payload"),
+        ((np.ones((2, 2)), z, z), {}, "payload"),
+    ]:
+        kw.setdefault("payload", None)
+        with pytest.raises(ValueError, match=match):
+            p.push_block(*args, **kw)
+    after = p.state_dict()
+    assert all(np.array_equal(before[k], after[k]) for k in before)
