@@ -219,7 +219,7 @@ def _unit_rescaling(low: np.ndarray, high: np.ndarray) -> tuple[np.ndarray, np.n
     squashes.
 
     Scale and bias are the half-width and centre computed in the space's own dtype, then
-    widened: the numbers the beliefs learn from stay those of earlier versions. (They are not
+    widened, so that saved beliefs and published runs keep the numbers they learnt. (They are not
     the bounds check's arithmetic, which works from the bounds in float64.) A dimension whose
     scale has no finite reciprocal (zero width, or a float64 width so small that ``1 / scale``
     overflows) carries no information and maps every value to 0: its ``1 / scale`` is 0, and a

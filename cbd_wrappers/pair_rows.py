@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numbers
+import warnings
 from collections.abc import Mapping
 from typing import Any
 
@@ -12,7 +13,7 @@ from cbd_wrappers.categories import reported_categories
 from cbd_wrappers.store import BeliefStore
 
 
-class PairRows:
+class PendingPairs:
     """Executed pairs waiting to be credited in one batched :meth:`BeliefStore.credit`.
 
     Each row holds what the store's :meth:`~BeliefStore.encode` gave for an observation (its
@@ -26,7 +27,7 @@ class PairRows:
     Rows ``[0, n)`` are complete pairs; rows ``[n, n + width)`` are the current observations,
     still waiting for their actions. Memory is fixed: ``flush_every + width`` rows.
 
-    ``raw=True`` (the wrappers' ``report=False``): the rows hold the observations themselves,
+    ``raw=True`` (the wrappers' ``cbd_info=False``): the rows hold the observations themselves,
     and the credit validates and categorises them in one :meth:`BeliefStore.encode` of the
     batch. Nothing in the store changes between credits, so these are the categories a
     per-step encode would have given.
@@ -35,7 +36,7 @@ class PairRows:
         >>> import gymnasium as gym
         >>> env = gym.make("CartPole-v1")
         >>> store = BeliefStore(env.observation_space, env.action_space, n_categories=2, warmup=2)
-        >>> rows = PairRows(store, flush_every=2, raw=True)
+        >>> rows = PendingPairs(store, flush_every=2, raw=True)
         >>> for action in (0, 1):
         ...     rows.observe_raw(env.reset(seed=action)[0][None])
         ...     rows.act_one(action)  # the second completes the batch: it is credited
@@ -172,7 +173,7 @@ class PairRows:
             return self.store.encode(self.z[:n])
         except ValueError as error:  # the store is untouched; these pairs cannot be credited
             raise ValueError(
-                f"{error} (one of the {n} observations since the last credit: with report=False "
+                f"{error} (one of the {n} observations since the last credit: with cbd_info=False "
                 "they are validated as a batch when they are credited; those pairs are dropped)"
             ) from error
 
@@ -188,10 +189,10 @@ class PairRows:
             >>> import gymnasium as gym
             >>> env = gym.make("CartPole-v1")
             >>> store = BeliefStore(env.observation_space, env.action_space, warmup=16)
-            >>> rows = PairRows(store, flush_every=4)
+            >>> rows = PendingPairs(store, flush_every=4)
             >>> rows.observe_one(*store.encode_one(env.reset(seed=0)[0]))
             >>> rows.act_one(1)
-            >>> again = PairRows(store, flush_every=4)
+            >>> again = PendingPairs(store, flush_every=4)
             >>> again.load_state_dict(rows.state_dict())
             >>> len(again), again.actions[:1].tolist()
             (1, [1])
@@ -262,3 +263,14 @@ class PairRows:
         else:
             self.actions = None
         self.n = n
+
+
+def __getattr__(name: str) -> Any:
+    if name == "PairRows":  # the name until this release
+        warnings.warn(
+            "cbd_wrappers.pair_rows.PairRows is deprecated: it is PendingPairs",
+            DeprecationWarning,
+            stacklevel=2,
+        )
+        return PendingPairs
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -196,7 +196,7 @@ class BeliefStore:
         self._structured = not self._custom_featurizer and isinstance(
             observation_space, STRUCTURED_SPACES
         )
-        # Observations whose batch is one array (what report=False can hold in its rows).
+        # Observations whose batch is one array (what cbd_info=False can hold in its rows).
         self.array_observations = not self._custom_featurizer and not self._structured
         # One observation as a batch of one: obs[None] for array spaces, else the space's layout.
         self._batch_one = (
@@ -551,19 +551,10 @@ class BeliefStore:
         return self.from_presquash(mean + np.sqrt(var) * z)
 
     # ------------------------------------------------------------------ validation
-    def check_observations(self, obs: Any) -> int:
-        """Raise ``ValueError`` unless ``obs`` is a finite batch for the space; return B."""
-        n = self._check_layout(obs)
-        if not self.array_observations:  # checked by _check_layout (or the custom callable's)
-            return n
-        x = np.asarray(obs)
-        if x.dtype.kind == "f" and not np.isfinite(x).all():
-            raise ValueError("observations contain NaN or inf")
-        return n
-
     def _check_layout(self, obs: Any) -> int:
-        """:meth:`check_observations` but for finiteness, which :meth:`encode` checks on the
-        scores it computes anyway; return B."""
+        """Raise ``ValueError`` unless ``obs`` is a batch of the space's layout, shapes, dtype
+        and range; return B. Not finiteness, which :meth:`encode` checks on the scores it
+        computes anyway."""
         if self._custom_featurizer:
             return batch_length(obs, self.observation_space)
         if self._structured:  # every leaf, its values too: a Dict / Tuple has no cheaper check

@@ -13,7 +13,7 @@ import numpy as np
 from gymnasium.vector import AutoresetMode, VectorEnv, VectorWrapper
 
 from cbd_wrappers.features import take_rows
-from cbd_wrappers.pair_rows import PairRows
+from cbd_wrappers.pair_rows import PendingPairs
 from cbd_wrappers.schedules import ConstantSchedule, Schedule, as_schedule
 from cbd_wrappers.store import BeliefStore
 
@@ -39,18 +39,47 @@ def _make_rng(seed: int | None) -> np.random.Generator:
     )
 
 
-def _check_report(report: bool, blend_actions: bool, store: BeliefStore) -> bool:
-    """The wrappers' ``report`` flag, refused where per-step categories are needed."""
-    if report:
+def _check_cbd_info(
+    cbd_info: bool, report: bool | None, blend_actions: bool, store: BeliefStore
+) -> bool:
+    """The wrappers' ``cbd_info`` flag (``report``: its deprecated name), refused where
+    per-step categories are needed."""
+    if report is not None:
+        warnings.warn(
+            "report= is deprecated and will be removed in the next release: pass cbd_info= "
+            "(the same flag: whether reset and step add info['cbd'])",
+            DeprecationWarning,
+            stacklevel=3,
+        )
+        cbd_info = report
+    if cbd_info:
         return True
     if blend_actions:
-        raise ValueError("blend_actions=True draws from each step's category: it needs report=True")
+        raise ValueError(
+            "blend_actions=True draws from each step's category: it needs cbd_info=True"
+        )
     if not store.array_observations:
         raise ValueError(
-            "report=False holds observations in an array until they are credited: it needs an "
-            "array observation space, not a Dict or Tuple space or a custom featurizer's"
+            "cbd_info=False holds observations in an array until they are credited: it needs "
+            "an array observation space, not a Dict or Tuple space or a custom featurizer's"
         )
     return False
+
+
+class _DeprecatedReport:
+    """The wrappers' ``report`` attribute: ``cbd_info``'s deprecated name."""
+
+    cbd_info: bool
+
+    @property
+    def report(self) -> bool:
+        warnings.warn("report is deprecated: read cbd_info", DeprecationWarning, stacklevel=2)
+        return self.cbd_info
+
+    @report.setter
+    def report(self, value: bool) -> None:
+        warnings.warn("report is deprecated: set cbd_info", DeprecationWarning, stacklevel=2)
+        self.cbd_info = bool(value)
 
 
 def _check_beta(beta: Any) -> BetaLike:
@@ -118,7 +147,7 @@ def _warn_blending(wrapper: Any, reads_executed_action: bool) -> None:
         warnings.warn(BLEND_WARNING.format(name=type(wrapper).__name__), UserWarning, stacklevel=3)
 
 
-class CBDBeliefWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
+class CBDBeliefWrapper(_DeprecatedReport, gym.Wrapper, gym.utils.RecordConstructorArgs):
     """Categorise each observation, learn beliefs from executed actions, report priors.
 
     * ``reset`` and ``step`` add ``info["cbd"] = {"category", "prior", "beta", "action",
@@ -146,7 +175,7 @@ class CBDBeliefWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
       ``MultiDiscrete``, ``MultiBinary``, and ``Dict`` / ``Tuple`` of those out of the box, or
       any space with a custom ``featurizer``, which receives a batch of one in the space's
       batched layout (see :mod:`cbd_wrappers.features`).
-    * ``report=False``, for a learner that needs the beliefs only (it looks up priors itself):
+    * ``cbd_info=False``, for a learner that needs the beliefs only (it looks up priors itself):
       no ``info["cbd"]``, and the observations wait uncategorised in the batch, to be validated
       and categorised in one call when their pairs are credited. The store learns the same
       categories and beliefs; a bad observation raises at that credit instead of at its step.
@@ -178,9 +207,10 @@ class CBDBeliefWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         blend_actions: bool = False,
         seed: int | None = None,
         flush_every: int = 256,
-        report: bool = True,
+        cbd_info: bool = True,
         *,
         reads_executed_action: bool = False,
+        report: bool | None = None,
         **store_kwargs: Any,
     ) -> None:
         gym.utils.RecordConstructorArgs.__init__(
@@ -190,7 +220,7 @@ class CBDBeliefWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
             blend_actions=blend_actions,
             seed=seed,
             flush_every=flush_every,
-            report=report,
+            cbd_info=cbd_info if report is None else report,
             reads_executed_action=reads_executed_action,
             **store_kwargs,
         )
@@ -211,8 +241,8 @@ class CBDBeliefWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         self._rng = _make_rng(seed)
         self._has_obs = False
         self._category = 0
-        self.report = _check_report(report, self.blend_actions, self.store)
-        self._rows = PairRows(self.store, flush_every, raw=not self.report)
+        self.cbd_info = _check_cbd_info(cbd_info, report, self.blend_actions, self.store)
+        self._rows = PendingPairs(self.store, flush_every, raw=not self.cbd_info)
         self.reads_executed_action = bool(reads_executed_action)
         _warn_blending(self, self.reads_executed_action)
 
@@ -236,7 +266,7 @@ class CBDBeliefWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         obs, info = self.env.reset(seed=seed, options=options)
         if seed is not None:
             self._rng = _make_rng(seed)
-        if not self.report:
+        if not self.cbd_info:
             self._rows.put_raw(obs, batched=False)
             self._has_obs = True
             return obs, info
@@ -270,14 +300,11 @@ class CBDBeliefWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         if not store.frozen:
             rows.act_one(executed)  # completes the pair of the previous observation
             self.num_steps += 1
-        if not self.report:
+        if not self.cbd_info:
             self._rows.put_raw(obs, batched=False)
             return obs, reward, terminated, truncated, info
-        # rows.observe_one(*store.encode_one(obs)), written out: this is the per-step hot path.
         z, category = store.encode_one(obs)
-        n = rows.n
-        rows.z[n] = z  # type: ignore[index]  # allocated by reset()
-        rows.k[n] = category
+        rows.observe_one(z, category)
         if category < 0:  # not categorised yet: reported as 0
             category = 0
         self._category = category
@@ -295,7 +322,7 @@ class CBDBeliefWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         """What a checkpoint needs to resume this wrapper bit for bit, as numpy arrays and JSON
         values: the step counter, the generator's ``bit_generator.state``, the current
         observation's category and the pairs waiting to be credited (``"pending"``, see
-        :meth:`PairRows.state_dict`). Not the store, which may be shared: save it with
+        :meth:`PendingPairs.state_dict`). Not the store, which may be shared: save it with
         :meth:`BeliefStore.state_dict`, and the env's own state with the env.
 
         Example:
@@ -335,7 +362,7 @@ class CBDBeliefWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         return category if category > 0 else 0
 
 
-class CBDBeliefVectorWrapper(VectorWrapper):
+class CBDBeliefVectorWrapper(_DeprecatedReport, VectorWrapper):
     """:class:`CBDBeliefWrapper` for a ``gymnasium.vector.VectorEnv``, in one batched call a step.
 
     * Autoreset: under ``NEXT_STEP`` the action sent on an env's reset step is ignored by the env
@@ -346,7 +373,7 @@ class CBDBeliefVectorWrapper(VectorWrapper):
       discrete actions, or ``prior_mean`` and ``prior_var``, each (N, D) in pre-squash space, for
       Box actions; ``beta`` (N,); ``action`` holds the executed actions; ``blended`` and
       ``credited`` (N,) say which were drawn from the prior and which were fed to the store.
-    * ``report=False``: no ``info["cbd"]``; the observations are validated and categorised in
+    * ``cbd_info=False``: no ``info["cbd"]``; the observations are validated and categorised in
       one batch when their pairs are credited (see :class:`CBDBeliefWrapper`).
     * ``blend_actions=True`` warns unless ``reads_executed_action=True``, and
       ``with evaluation_mode(env): evaluate_policy(model, env)`` evaluates the policy's own
@@ -376,9 +403,10 @@ class CBDBeliefVectorWrapper(VectorWrapper):
         blend_actions: bool = False,
         seed: int | None = None,
         flush_every: int = 256,
-        report: bool = True,
+        cbd_info: bool = True,
         *,
         reads_executed_action: bool = False,
+        report: bool | None = None,
         **store_kwargs: Any,
     ) -> None:
         super().__init__(env)
@@ -395,8 +423,10 @@ class CBDBeliefVectorWrapper(VectorWrapper):
         )
         self.num_steps = 0
         self._rng = _make_rng(seed)
-        self.report = _check_report(report, self.blend_actions, self.store)
-        self._rows = PairRows(self.store, flush_every, width=self.num_envs, raw=not self.report)
+        self.cbd_info = _check_cbd_info(cbd_info, report, self.blend_actions, self.store)
+        self._rows = PendingPairs(
+            self.store, flush_every, width=self.num_envs, raw=not self.cbd_info
+        )
         self._has_obs = False
         self._categories = np.zeros(self.num_envs, dtype=np.int64)
         self._resetting = np.zeros(self.num_envs, dtype=bool)
@@ -439,7 +469,7 @@ class CBDBeliefVectorWrapper(VectorWrapper):
         if seed is not None:
             self._rng = _make_rng(seed if isinstance(seed, int) else int(seed[0]))
         mask = None if options is None else options.get("reset_mask")
-        if not self.report:
+        if not self.cbd_info:
             if mask is None or not self._has_obs:
                 self._rows.put_raw(obs, batched=True)
                 self._resetting[:] = False
@@ -474,7 +504,7 @@ class CBDBeliefVectorWrapper(VectorWrapper):
     def step(self, actions: Any) -> tuple[Any, Any, Any, Any, dict[str, Any]]:
         if not self._has_obs:
             raise gym.error.ResetNeeded("call reset() before step()")
-        if not self.report:
+        if not self.cbd_info:
             return self._step_unreported(actions)
         n_envs = self.num_envs
         executed = np.array(actions, copy=True)
@@ -550,7 +580,7 @@ class CBDBeliefVectorWrapper(VectorWrapper):
         self._has_obs = bool(state["has_obs"])
 
     def _step_unreported(self, actions: Any) -> tuple[Any, Any, Any, Any, dict[str, Any]]:
-        """``step`` with ``report=False``: the same checks and credit, then the observations wait
+        """``step`` with ``cbd_info=False``: the same checks and credit, then the observations wait
         in the rows, with no categorisation or info until the credit."""
         executed = actions if type(actions) is np.ndarray else np.asarray(actions)
         credited = ~self._resetting if self._next_step else None

@@ -252,7 +252,6 @@ def test_bad_dict_observations_raise_and_leave_the_store_unchanged(change, messa
     for call in (
         lambda: store.observe(bad, np.zeros(4, np.int64)),
         lambda: store.categorize(bad),
-        lambda: store.check_observations(bad),
     ):
         with pytest.raises(ValueError, match=message):
             call()
@@ -294,7 +293,7 @@ def test_a_bad_observation_from_the_env_is_refused_at_its_step() -> None:
 
 def test_report_false_needs_array_observations() -> None:
     with pytest.raises(ValueError, match="Dict or Tuple"):
-        CBDBeliefWrapper(StructuredEnv(DICT), report=False, **STORE)
+        CBDBeliefWrapper(StructuredEnv(DICT), cbd_info=False, **STORE)
 
 
 @pytest.mark.parametrize("space", [DICT, TUPLE, NESTED], ids=["dict", "tuple", "nested"])

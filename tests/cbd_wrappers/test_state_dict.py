@@ -14,7 +14,7 @@ from gymnasium import spaces
 from gymnasium.vector import AutoresetMode
 
 from cbd_wrappers import BeliefStore, CBDBeliefVectorWrapper, CBDBeliefWrapper
-from cbd_wrappers.pair_rows import PairRows
+from cbd_wrappers.pair_rows import PendingPairs
 
 OBS = spaces.Box(-10.0, 10.0, shape=(3,), dtype=np.float32)
 ABLATIONS = ("none", "uniform_prior", "shuffled_categories")
@@ -153,7 +153,7 @@ def test_load_state_dict_keeps_the_live_thread_limit() -> None:
 
 def test_pending_pairs_round_trip_and_refusals() -> None:
     store = BeliefStore(OBS, spaces.Discrete(3), **STORE)
-    rows = PairRows(store, flush_every=8)
+    rows = PendingPairs(store, flush_every=8)
     obs, actions = data(5, 0, spaces.Discrete(3))
     for x, a in zip(obs, actions, strict=True):
         rows.observe_one(*store.encode_one(x))
@@ -161,7 +161,7 @@ def test_pending_pairs_round_trip_and_refusals() -> None:
     rows.observe_one(*store.encode_one(obs[0]))
     state = rows.state_dict()
     plain(state)
-    again = PairRows(store, flush_every=8)
+    again = PendingPairs(store, flush_every=8)
     assert again.state_dict() == {"flush_every": 8, "width": 1, "raw": False, "n": 0}
     again.load_state_dict(state)
     equal(again.state_dict(), state)
@@ -175,7 +175,7 @@ def test_pending_pairs_round_trip_and_refusals() -> None:
     ):
         bad = copy.deepcopy(state)
         spoil(bad)
-        fresh = PairRows(store, flush_every=8)
+        fresh = PendingPairs(store, flush_every=8)
         with pytest.raises(ValueError, match=message):
             fresh.load_state_dict(bad)
         assert fresh.state_dict() == {"flush_every": 8, "width": 1, "raw": False, "n": 0}
@@ -251,7 +251,7 @@ def test_vector_wrapper_resumes_bit_for_bit(ablation: str, num_envs: int, report
     )
     blend = {"blend_actions": True, "beta": 0.3, "reads_executed_action": True} if report else {}
     a = CBDBeliefVectorWrapper(
-        base, **blend, report=report, flush_every=23, seed=4, **STORE, ablation=ablation
+        base, **blend, cbd_info=report, flush_every=23, seed=4, **STORE, ablation=ablation
     )
     a.action_space.seed(1)
     a.reset(seed=0)
@@ -261,7 +261,7 @@ def test_vector_wrapper_resumes_bit_for_bit(ablation: str, num_envs: int, report
     state = a.state_dict()
     plain(state)
     b = CBDBeliefVectorWrapper(
-        copy.deepcopy(a.env), **blend, report=report, flush_every=23, **STORE, ablation=ablation
+        copy.deepcopy(a.env), **blend, cbd_info=report, flush_every=23, **STORE, ablation=ablation
     )
     b.store.load_state_dict(a.store.state_dict())
     b.load_state_dict(state)

@@ -1,4 +1,4 @@
-"""``report=False``: the wrappers learn the same beliefs without categorising at every step.
+"""``cbd_info=False``: the wrappers learn the same beliefs without categorising at every step.
 
 The observations wait in the wrapper's batch and are validated and categorised in one call
 when their pairs are credited. Nothing in the store changes between credits, so the store must
@@ -30,7 +30,7 @@ def _actions(space: gym.Space[Any], rng: np.random.Generator, n: int | None) -> 
 
 
 def _run_single(env_id: str, report: bool, steps: int, flush_every: int) -> CBDBeliefWrapper:
-    env = CBDBeliefWrapper(gym.make(env_id), report=report, flush_every=flush_every, **STORE)
+    env = CBDBeliefWrapper(gym.make(env_id), cbd_info=report, flush_every=flush_every, **STORE)
     env.reset(seed=1)
     rng = np.random.default_rng(2)
     for _ in range(steps):
@@ -47,7 +47,7 @@ def _run_vector(
     base = gym.make_vec(
         env_id, num_envs=n_envs, vectorization_mode="sync", vector_kwargs={"autoreset_mode": mode}
     )
-    envs = CBDBeliefVectorWrapper(base, report=report, flush_every=flush_every, **STORE)
+    envs = CBDBeliefVectorWrapper(base, cbd_info=report, flush_every=flush_every, **STORE)
     envs.reset(seed=1)
     rng = np.random.default_rng(2)
     for _ in range(steps):
@@ -91,7 +91,7 @@ def test_vector_env_learns_the_same_store(
 
 def test_no_info_and_one_encode_per_credit(monkeypatch: pytest.MonkeyPatch) -> None:
     envs = CBDBeliefVectorWrapper(
-        gym.make_vec("CartPole-v1", num_envs=1), report=False, flush_every=50, **STORE
+        gym.make_vec("CartPole-v1", num_envs=1), cbd_info=False, flush_every=50, **STORE
     )
     calls: list[int] = []
     encode = envs.store.encode
@@ -106,11 +106,11 @@ def test_no_info_and_one_encode_per_credit(monkeypatch: pytest.MonkeyPatch) -> N
 
 
 def test_single_env_reset_and_step_add_no_info() -> None:
-    env = CBDBeliefWrapper(gym.make("CartPole-v1"), report=False, **STORE)
+    env = CBDBeliefWrapper(gym.make("CartPole-v1"), cbd_info=False, **STORE)
     _, info = env.reset(seed=0)
     assert "cbd" not in info
     *_, info = env.step(0)
-    assert "cbd" not in info and env.report is False
+    assert "cbd" not in info and env.cbd_info is False
 
 
 class _NaNAt(gym.ObservationWrapper):
@@ -127,7 +127,7 @@ class _NaNAt(gym.ObservationWrapper):
 
 def test_nan_observation_raises_at_the_credit_and_leaves_the_store() -> None:
     env = CBDBeliefWrapper(
-        gym.make("CartPole-v1", disable_env_checker=True), report=False, flush_every=10, **STORE
+        gym.make("CartPole-v1", disable_env_checker=True), cbd_info=False, flush_every=10, **STORE
     )
     env.env = _NaNAt(env.env, at=15)
     env.reset(seed=0)
@@ -157,7 +157,7 @@ class _WrongShapeAt(gym.Wrapper):
 
 def test_wrong_shape_observation_raises_at_its_step() -> None:
     env = CBDBeliefWrapper(
-        gym.make("CartPole-v1", disable_env_checker=True), report=False, flush_every=10, **STORE
+        gym.make("CartPole-v1", disable_env_checker=True), cbd_info=False, flush_every=10, **STORE
     )
     env.env = _WrongShapeAt(env.env, at=3)
     env.reset(seed=0)
@@ -166,7 +166,7 @@ def test_wrong_shape_observation_raises_at_its_step() -> None:
     with pytest.raises(ValueError, match="must have shape"):
         env.step(0)
     assert env.store.n_observed == 0
-    envs = CBDBeliefVectorWrapper(gym.make_vec("CartPole-v1", num_envs=2), report=False, **STORE)
+    envs = CBDBeliefVectorWrapper(gym.make_vec("CartPole-v1", num_envs=2), cbd_info=False, **STORE)
     envs.reset(seed=0)
     with pytest.raises(ValueError, match="must have shape"):
         envs._rows.put_raw(np.zeros((2, 5), np.float32), batched=True)
@@ -176,13 +176,36 @@ def test_wrong_shape_observation_raises_at_its_step() -> None:
 
 def test_report_false_refuses_what_needs_per_step_categories() -> None:
     with pytest.raises(ValueError, match="blend_actions"):
-        CBDBeliefWrapper(gym.make("CartPole-v1"), report=False, blend_actions=True, **STORE)
+        CBDBeliefWrapper(gym.make("CartPole-v1"), cbd_info=False, blend_actions=True, **STORE)
     with pytest.raises(ValueError, match="custom featurizer"):
         CBDBeliefWrapper(
-            gym.make("CartPole-v1"), report=False, featurizer=lambda obs: np.asarray(obs)
+            gym.make("CartPole-v1"), cbd_info=False, featurizer=lambda obs: np.asarray(obs)
         )
 
 
 def test_batch_memory_is_fixed() -> None:
     env = _run_single("CartPole-v1", False, 500, 16)
     assert env._rows.z is not None and env._rows.z.shape == (17, 4)
+
+
+def test_report_is_the_deprecated_name_of_cbd_info() -> None:
+    with pytest.warns(DeprecationWarning, match="cbd_info"):
+        env = CBDBeliefWrapper(gym.make("CartPole-v1"), report=False, **STORE)
+    assert env.cbd_info is False and env._rows.raw
+    with pytest.warns(DeprecationWarning, match="cbd_info"):
+        assert env.report is False
+    with pytest.warns(DeprecationWarning, match="cbd_info"):
+        envs = CBDBeliefVectorWrapper(gym.make_vec("CartPole-v1", 2), report=False, **STORE)
+    assert envs.cbd_info is False and "cbd" not in envs.reset(seed=0)[1]
+    with pytest.warns(DeprecationWarning, match="cbd_info"):
+        envs.report = True  # an old checkpoint restores the attribute by its old name
+    assert envs.cbd_info is True
+
+
+def test_pair_rows_is_the_deprecated_name_of_pending_pairs() -> None:
+    import cbd_wrappers.pair_rows as pair_rows
+
+    with pytest.warns(DeprecationWarning, match="PendingPairs"):
+        assert pair_rows.PairRows is pair_rows.PendingPairs
+    with pytest.raises(AttributeError):
+        _ = pair_rows.NoSuchName

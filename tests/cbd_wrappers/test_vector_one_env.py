@@ -2,7 +2,7 @@
 
 ``CBDBeliefVectorWrapper`` over a vector env of one (the CleanRL scripts' ``SyncVectorEnv``)
 steps through the single-env wrapper's one-row machinery (``BeliefStore.encode_one``,
-``check_action(..., batch_of_one=True)``, ``PairRows.act_one``). These tests run it beside the
+``check_action(..., batch_of_one=True)``, ``PendingPairs.act_one``). These tests run it beside the
 same wrapper forced onto the general batched path and hold the two to the same observations,
 ``info`` contents (values, dtypes, shapes and separate mask arrays), beliefs, step counts and
 errors.
