@@ -2,7 +2,7 @@
 per-category baselines and the weight of each executed pair.
 
 Frequency crediting (Prop. 4.6, the default) counts every executed (category, action) pair
-once, so P_k says what the agent *did* in category k. Outcome crediting counts pair t with a
+once, so P_k says what the policy *did* in category k. Outcome crediting counts pair t with a
 weight w_t that grows with how much better than usual in its category it turned out, so P_k says
 what *did better* there. Three pieces, each vectorised over a batch and each with numpy state
 that a checkpoint can hold (``state_dict`` / ``load_state_dict``, validated):

@@ -81,7 +81,7 @@ def _case(dtype: torch.dtype, b: int = 16, a: int = 5, d: int = 3):
 
 
 @pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
-def test_no_evidence_gives_the_agent_exactly(dtype) -> None:
+def test_no_evidence_gives_the_policy_exactly(dtype) -> None:
     pi, prior, mean, log_std, pm, pv = _case(dtype)
     beta_k = evidence_beta(0.7, torch.zeros(len(pi), dtype=dtype))
     assert (beta_k == 0).all()
