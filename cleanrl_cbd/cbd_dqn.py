@@ -29,7 +29,9 @@ Example:
 from __future__ import annotations
 
 import os
+import random
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, Literal
 
@@ -41,28 +43,29 @@ import torch.nn.functional as F
 from gymnasium import spaces
 
 import cbd_wrappers.envs  # noqa: F401 (registers the cbd/MetaDrive-* ids, no MetaDrive import)
-from cbd_wrappers import BeliefStore, CBDBeliefVectorWrapper, make_schedule
+from cbd_wrappers import make_schedule, reported_categories
+from cbd_wrappers.envs import one_instance_per_process
+from cbd_wrappers.features import is_image_space
 from cbd_wrappers.preference import discrete_preference, mixture_probs, sample_categorical
 from cbd_wrappers.smoothing import expected_value
-from cleanrl_cbd import common
-from cleanrl_cbd.checkpoint import Checkpointer
-from cleanrl_cbd.common import DiscreteReplayBuffer as ReplayBuffer
 from cleanrl_cbd.flat_params import FlatParameters
-from cleanrl_cbd.utils import cli, models
+from cleanrl_cbd.utils import cli, models, runlog
+from cleanrl_cbd.utils.buffers import DiscreteReplayBuffer as ReplayBuffer
+from cleanrl_cbd.utils.checkpoint import Checkpointer
 from cleanrl_cbd.utils.checks import check_dqn_flags as check_args  # noqa: F401 (tests use it)
 from cleanrl_cbd.utils.checks import validate_dqn as validate
-from cleanrl_cbd.utils.cli import parse_env_kwargs
+from cleanrl_cbd.utils.cli import AblationArgs, RunArgs
+from cleanrl_cbd.utils.episodes import EpisodeLog, first_episode_returns
+from cleanrl_cbd.utils.perf import OneThread
 from cleanrl_cbd.utils.progress import Progress
 
 
 @dataclass
-class Args(common.AblationArgs, common.RunArgs):
+class Args(AblationArgs, RunArgs):
     """Train CBDQ (Cognitive Belief-Driven Q-learning) on a Gymnasium env with discrete actions,
     or, with --no-cbd, its DQN baseline on the same code (--double, --dueling). A run writes
     config.json, metrics.jsonl and TensorBoard logs into --output-dir/<run name>."""
 
-    exp_name: str = "cbd_dqn"
-    """the name of this experiment (part of the default run name)"""
     cuda: bool = False
     """if toggled, cuda is used when available (small MLPs are faster on CPU)"""
 
@@ -135,6 +138,8 @@ class Args(common.AblationArgs, common.RunArgs):
     """Dirichlet pseudo-count of the frequency beliefs"""
     cbd_decay: float = 1.0
     """per-update forgetting factor of the frequency beliefs (1 = none)"""
+    cbd_flush_every: int = 256
+    """executed pairs are credited to the store in batches of this many (1: every step)"""
     beta_schedule: Literal["constant", "linear", "cosine", "exponential"] = "linear"
     """shape of the β schedule"""
     beta_start: float = 0.0
@@ -165,6 +170,66 @@ class Args(common.AblationArgs, common.RunArgs):
     """greedy episodes per evaluation, on separate eval envs"""
 
 
+def is_pixel_space(space: spaces.Space[Any]) -> bool:
+    """Raw image observations: a uint8 Box of shape (H, W) or (H, W, C), both sides >= 8."""
+    return is_image_space(space) and len(space.shape or ()) in (2, 3)
+
+
+def preprocess_pixels(env: gym.Env, frame_stack: int) -> gym.Env:
+    """Grayscale, resize to 84×84 and stack the last ``frame_stack`` frames: uint8 (S, 84, 84).
+
+    Example:
+        >>> env = preprocess_pixels(gym.make("CarRacing-v3", continuous=False), 4)
+        >>> env.observation_space.shape, env.observation_space.dtype
+        ((4, 84, 84), dtype('uint8'))
+    """
+    shape = env.observation_space.shape
+    assert shape is not None
+    if len(shape) == 3:
+        if shape[-1] == 3:
+            env = gym.wrappers.GrayscaleObservation(env)
+        elif shape[-1] == 1:
+            env = gym.wrappers.ReshapeObservation(env, shape[:2])
+        else:
+            raise TypeError(
+                f"image observations must be (H, W), (H, W, 1) or RGB (H, W, 3), got {shape}"
+            )
+    env = gym.wrappers.ResizeObservation(env, (84, 84))
+    return gym.wrappers.FrameStackObservation(env, frame_stack)
+
+
+def make_env(
+    env_id: str,
+    seed: int,
+    idx: int = 0,
+    env_kwargs: dict[str, Any] | None = None,
+    frame_stack: int = 4,
+    video_dir: str | None = None,
+) -> Callable[[], gym.Env]:
+    """A thunk for a vector env: ``gym.make(env_id, **env_kwargs)``, a video of env ``idx == 0``
+    into ``video_dir`` (None: no video), image observations through :func:`preprocess_pixels`,
+    a seeded action space.
+
+    Example:
+        >>> make_env("CartPole-v1", seed=0)().observation_space.shape
+        (4,)
+    """
+    kwargs = dict(env_kwargs or {})
+
+    def thunk() -> gym.Env:
+        if video_dir is not None and idx == 0:
+            env = gym.make(env_id, render_mode="rgb_array", **kwargs)
+            env = gym.wrappers.RecordVideo(env, video_dir)
+        else:
+            env = gym.make(env_id, **kwargs)
+        if is_pixel_space(env.observation_space):
+            env = preprocess_pixels(env, frame_stack)
+        env.action_space.seed(seed)
+        return env
+
+    return thunk
+
+
 def make_vector_env(
     env_id: str,
     n: int,
@@ -174,11 +239,15 @@ def make_vector_env(
     vector_env: str = "auto",
     video_dir: str | None = None,
 ) -> gym.vector.VectorEnv:
-    """``n`` envs with SAME_STEP autoreset (truncations are bootstrapped from ``final_obs``)."""
-    fns = [
-        common.env_thunk(env_id, seed + i, i, env_kwargs, frame_stack, video_dir) for i in range(n)
-    ]
-    return common.build_vector_env(fns, env_id, vector_env)
+    """``n`` envs (env i seeded with ``seed + i``) with SAME_STEP autoreset: the true last
+    observation is in ``info["final_obs"]`` (truncations are bootstrapped from it) and no
+    reset-step transition is returned. ``vector_env`` "auto" is async only for ids that allow
+    one instance per process (the MetaDrive maps)."""
+    fns = [make_env(env_id, seed + i, i, env_kwargs, frame_stack, video_dir) for i in range(n)]
+    mode = gym.vector.AutoresetMode.SAME_STEP
+    if vector_env == "async" or (vector_env == "auto" and one_instance_per_process(env_id)):
+        return gym.vector.AsyncVectorEnv(fns, autoreset_mode=mode)
+    return gym.vector.SyncVectorEnv(fns, autoreset_mode=mode)
 
 
 # ALGO LOGIC: initialize agent here:
@@ -195,8 +264,9 @@ class QNetwork(nn.Module):
     ) -> None:
         super().__init__()
         self.n_obs = int(obs_space.n) if isinstance(obs_space, spaces.Discrete) else 0
-        self.discrete_obs, self.dueling = self.n_obs > 0, dueling
-        self.pixels = common.is_pixel_space(obs_space) and len(obs_space.shape or ()) == 3
+        self.discrete_obs = self.n_obs > 0
+        self.dueling = dueling
+        self.pixels = is_pixel_space(obs_space) and len(obs_space.shape or ()) == 3
         if self.pixels:
             assert obs_space.shape is not None
             nature = [(obs_space.shape[0], 32, 8, 4), (32, 64, 4, 2), (64, 64, 3, 1)]  # c, c', k, s
@@ -215,7 +285,8 @@ class QNetwork(nn.Module):
                 in_dim = size
             self.body = nn.Sequential(*layers)
         if dueling:
-            self.value, self.advantage = nn.Linear(in_dim, 1), nn.Linear(in_dim, n_actions)
+            self.value = nn.Linear(in_dim, 1)
+            self.advantage = nn.Linear(in_dim, n_actions)
         else:
             self.head = nn.Linear(in_dim, n_actions)
 
@@ -268,76 +339,117 @@ def evaluate(
     def policy(obs: np.ndarray) -> np.ndarray:
         return q_network(torch.as_tensor(obs, device=device)).argmax(dim=1).cpu().numpy() + start
 
-    with common.OneThread(enabled=not q_network.pixels):  # a few rows per forward
-        return np.asarray(common.first_episode_returns(envs, policy, seed))
+    with OneThread(enabled=not q_network.pixels):  # a few rows per forward
+        return np.asarray(first_episode_returns(envs, policy, seed))
 
 
-def default_run_name(args: Args) -> str:
-    variant = ("cbdq" if args.cbd else "dqn") + "-double" * args.double + "-dueling" * args.dueling
-    variant += "-munchausen" * args.munchausen
-    env = args.env_id.replace("/", "-")
-    return f"{env}__{args.exp_name}__{variant}__{args.seed}__{int(time.time())}"
+def variant_name(args: Args) -> str:
+    """``cbdq`` or ``dqn``, then ``-double``, ``-dueling``, ``-munchausen`` as given."""
+    variant = "cbdq" if args.cbd else "dqn"
+    if args.double:
+        variant += "-double"
+    if args.dueling:
+        variant += "-dueling"
+    if args.munchausen:
+        variant += "-munchausen"
+    return variant
+
+
+def eval_only(args: Args) -> runlog.RunResult:
+    """Evaluate --load-model's Q-network on the file's env, network, frame stack and
+    --env-kwargs (unless given)."""
+    model, meta = models.read_for_eval(args, ["q_network"], "cbd_dqn")
+    device = torch.device("cuda" if torch.cuda.is_available() and args.cuda else "cpu")
+    eval_seed = args.seed + 100_000
+    kwargs = cli.parse_env_kwargs(args.env_kwargs) or meta.get("env_kwargs", {})
+    frame_stack = int(meta.get("frame_stack", 4))
+    envs = make_vector_env(
+        args.env_id, args.eval_episodes, eval_seed, kwargs, frame_stack, args.vector_env
+    )
+    hidden_sizes = tuple(int(h) for h in meta.get("hidden_sizes", (64, 64)))
+    obs_space = envs.single_observation_space
+    n_actions = int(envs.single_action_space.n)
+    q_network = QNetwork(obs_space, n_actions, hidden_sizes, meta.get("dueling", False))
+    q_network.load_state_dict(model["q_network"])
+    returns = evaluate(q_network.to(device), envs, eval_seed, device)
+    envs.close()
+    name = runlog.default_run_name(args.env_id, "eval", args.seed)
+    return models.write_eval_only(args, name, returns)
 
 
 @torch.no_grad()  # autograd is on only where a loss is built, in the training phase
-def main(args: Args) -> dict[str, Any]:
-    """Train (or, with ``eval_only``, evaluate) and return a summary of the run."""
+def main(args: Args) -> runlog.RunResult:
+    """Train (or, with ``eval_only``, evaluate) and return the run's result."""
     validate(args)
+    if args.eval_only:
+        return eval_only(args)
+    run_dir, logger = runlog.start_run(
+        args, runlog.default_run_name(args.env_id, variant_name(args), args.seed)
+    )
+
     # TRY NOT TO MODIFY: seeding
-    common.seed_everything(args.seed, args.torch_deterministic, args.threads)
-    device = common.pick_device(args.cuda)
+    random.seed(args.seed)
+    np.random.seed(args.seed)  # noqa: NPY002 (libraries that still draw from the global RNG)
+    torch.manual_seed(args.seed)
+    torch.backends.cudnn.deterministic = args.torch_deterministic
+    if args.threads > 0:
+        torch.set_num_threads(args.threads)
+    # Adam's moments of dead ReLU units decay into the denormal range, where CPU arithmetic is
+    # many times slower; flushing them to zero changes only values below 1.2e-38.
+    torch.set_flush_denormal(True)
+    device = torch.device("cuda" if torch.cuda.is_available() and args.cuda else "cpu")
     # ε, exploratory actions and replay indices: one generator, identically with and without CBD
-    rng, eval_seed = np.random.default_rng(args.seed), args.seed + 100_000
-    env_kwargs = parse_env_kwargs(args.env_kwargs)
+    rng = np.random.default_rng(args.seed)
+    eval_seed = args.seed + 100_000
+    env_kwargs = cli.parse_env_kwargs(args.env_kwargs)
 
-    if args.eval_only:  # the file's env, network, frame stack and --env-kwargs (unless given)
-        model, meta = models.read_for_eval(args, ["q_network"], "cbd_dqn")
-        kwargs, stack = env_kwargs or meta.get("env_kwargs", {}), int(meta.get("frame_stack", 4))
-        n, vector_env = args.eval_episodes, args.vector_env
-        envs = make_vector_env(args.env_id, n, eval_seed, kwargs, stack, vector_env)
-        hidden = tuple(int(h) for h in meta.get("hidden_sizes", (64, 64)))
-        spaces_ = envs.single_observation_space, int(envs.single_action_space.n)
-        q_network = QNetwork(*spaces_, hidden, meta.get("dueling", False))
-        q_network.load_state_dict(model["q_network"])
-        returns = evaluate(q_network.to(device), envs, eval_seed, device)
-        envs.close()
-        return models.write_eval_only(args, default_run_name(args), returns)
-
-    run_dir, logger = common.start_run(args, default_run_name(args))
-
+    # env setup
     video_dir = os.path.join(run_dir, "videos") if args.capture_video else None
-    envs: gym.vector.VectorEnv = make_vector_env(
-        args.env_id, args.num_envs, args.seed, env_kwargs, args.frame_stack, args.vector_env,
+    envs = make_vector_env(
+        args.env_id,
+        args.num_envs,
+        args.seed,
+        env_kwargs,
+        args.frame_stack,
+        args.vector_env,
         video_dir,
-    )  # fmt: skip
-    pixels = common.is_pixel_space(envs.single_observation_space)  # uint8 (S, 84, 84) stacks
+    )
+    pixels = is_pixel_space(envs.single_observation_space)  # uint8 (S, 84, 84) stacks
     envs = gym.wrappers.vector.RecordEpisodeStatistics(envs)
-    beta_schedule = make_schedule(
-        args.beta_schedule, args.beta_start, args.beta_final,
-        args.beta_fraction * args.total_timesteps,
-    )  # fmt: skip
-    store: BeliefStore | None = None
-    if args.cbd:
-        envs = CBDBeliefVectorWrapper(  # report: only belief exploration reads info["cbd"]
-            envs, beta=beta_schedule, featurizer="pixels" if pixels else "auto", seed=args.seed,
-            report=args.explore == "belief", **cli.store_settings(args),
-        )  # fmt: skip
-        store = envs.store
     eval_envs = make_vector_env(
         args.env_id, args.eval_episodes, eval_seed, env_kwargs, args.frame_stack, args.vector_env
     )
     obs_space = envs.single_observation_space
-    n_actions, action_start = int(envs.single_action_space.n), int(envs.single_action_space.start)
+    n_actions = int(envs.single_action_space.n)
+    action_start = int(envs.single_action_space.start)
+
+    # CBD: the store categorises each observation once and learns from the executed pairs
+    store = None
+    pairs = None
+    if args.cbd:
+        featurizer = "pixels" if pixels else "auto"
+        # The store's own seed (its k-means initialisation) is 0 whatever --seed is, as it has
+        # always been in this script, so that published runs reproduce.
+        store, pairs = cli.make_store(args, envs, seed=0, featurizer=featurizer)
+    beta_schedule = make_schedule(
+        args.beta_schedule,
+        args.beta_start,
+        args.beta_final,
+        args.beta_fraction * args.total_timesteps,
+    )
     temperature = make_schedule(
-        "linear", args.temperature_start, args.temperature_final,
+        "linear",
+        args.temperature_start,
+        args.temperature_final,
         args.temperature_fraction * args.total_timesteps,
-    )  # fmt: skip
+    )
 
     q_network = QNetwork(obs_space, n_actions, args.hidden_sizes, args.dueling).to(device)
     target_network = QNetwork(obs_space, n_actions, args.hidden_sizes, args.dueling).to(device)
     target_network.load_state_dict(q_network.state_dict())
     # Flat parameters and gradients: clip, fused Adam and target update in one pass each, not six.
-    online_flat, target_flat = FlatParameters(q_network), FlatParameters(target_network, False)
+    online_flat = FlatParameters(q_network)
+    target_flat = FlatParameters(target_network, False)
     optimizer = torch.optim.Adam([online_flat.param], lr=args.learning_rate, fused=True)
     rb = ReplayBuffer(args.buffer_size, obs_space)
     if pixels:
@@ -345,33 +457,51 @@ def main(args: Args) -> dict[str, Any]:
     uniform_policy = torch.full((args.num_envs, n_actions), 1.0 / n_actions)  # eq. 7 mixes it
 
     live = dict(q_network=q_network, target_network=target_network, optimizer=optimizer, rb=rb)
-    live["rng"], ckpt = rng, Checkpointer(run_dir, args, "cbd_dqn", logger)
-    episodes = common.EpisodeLog(logger)
+    live["rng"] = rng
+    if pairs is not None:
+        live["pairs"] = pairs
+    ckpt = Checkpointer(run_dir, args, "cbd_dqn", logger)
+    episodes = EpisodeLog(logger)
     progress = Progress.of(args, args.total_timesteps, episodes)
-    start_time, eval_time = time.time(), 0.0
-    global_step, n_gradient_steps, next_train = 0, 0, args.learning_starts
+    one_thread = OneThread(enabled=not pixels)  # for acting: see OneThread
+    start_time = time.time()
+    eval_time = 0.0
+    global_step = 0
+    n_gradient_steps = 0
+    next_train = args.learning_starts
     next_eval = args.eval_every if args.eval_every > 0 else args.total_timesteps + 1
+    returns = np.array([])
     last_eval = float("nan")
-    one_thread = common.OneThread(enabled=not pixels)  # for acting: see OneThread
+    beta = 0.0
 
     # TRY NOT TO MODIFY: start the game
-    obs, info = envs.reset(seed=args.seed)
+    obs, _ = envs.reset(seed=args.seed)
     if args.resume:  # everything above was built as at the start; now the checkpoint's state
-        v = ckpt.resume(live, envs, store)
-        global_step, n_gradient_steps = v["global_step"], v["gradient_steps"]
-        next_train, next_eval, last_eval = v["next_train"], v["next_eval"], v["last_eval"]
-        obs, info = v.get("__reset__") or (v["obs"], {"cbd": {"prior": v["prior"]}})
+        saved = ckpt.resume(live, envs, store)
+        global_step = saved["global_step"]
+        n_gradient_steps = saved["gradient_steps"]
+        next_train = saved["next_train"]
+        next_eval = saved["next_eval"]
+        last_eval = saved["last_eval"]
+        returns = np.asarray(saved["returns"])
+        obs = saved["__reset__"][0] if "__reset__" in saved else saved["obs"]
     while global_step < args.total_timesteps:
+        beta = beta_schedule(global_step) if store is not None else 0.0
+        temp = temperature(global_step)
+        if store is not None:  # CBD: s_t is categorised once, for its prior and for its credit
+            z, categories = store.encode(obs)
+            pairs.observe(z, categories)
+
         # ALGO LOGIC: ε-greedy; both uniforms are drawn every step: both modes use the RNG alike
         frac_e = min(global_step / (args.exploration_fraction * args.total_timesteps), 1.0)
         epsilon = args.start_e + frac_e * (args.end_e - args.start_e)
-        beta, temp = beta_schedule(global_step), temperature(global_step)
         draws = rng.random(2 * args.num_envs)  # the same stream as two calls, in one
-        explore_mask, uniforms = draws[: args.num_envs] < epsilon, draws[args.num_envs :]
+        explore_mask = draws[: args.num_envs] < epsilon
+        uniforms = draws[args.num_envs :]
         n_explore = np.count_nonzero(explore_mask)  # each kind of action is made only if used
         if n_explore and args.explore == "belief" and store is not None and beta > 0:
-            prior_now = torch.as_tensor(info["cbd"]["prior"])  # eq. 7 with π = Uniform
-            explore_probs = mixture_probs(uniform_policy, prior_now, beta)
+            prior_now = store.prior_torch(reported_categories(categories))
+            explore_probs = mixture_probs(uniform_policy, prior_now, beta)  # eq. 7, π = Uniform
             actions = sample_categorical(explore_probs, torch.from_numpy(uniforms)).numpy()
         elif n_explore:  # the uniform draw itself (eq. 7 at β = 0), without torch's overhead
             actions = np.minimum((uniforms * n_actions).astype(np.int64), n_actions - 1)
@@ -380,15 +510,24 @@ def main(args: Args) -> dict[str, Any]:
                 greedy = q_network(torch.as_tensor(obs, device=device)).argmax(dim=1).cpu().numpy()
             actions = np.where(explore_mask, actions, greedy) if n_explore else greedy
         actions = actions + action_start
+        if store is not None:  # checked before the envs move: a bad action changes nothing
+            store.check_actions(actions, args.num_envs)
 
         # TRY NOT TO MODIFY: execute the game and log data.
-        next_obs, rewards, terminations, truncations, info = envs.step(actions)
+        next_obs, rewards, terminations, truncations, infos = envs.step(actions)
         global_step += args.num_envs
-        episodes.record(global_step, info)  # one point per finished episode, for every env
+        episodes.record(global_step, infos)  # one point per finished episode, for every env
+        if store is not None:  # CBD: credit (s_t, a_t) to the category s_t was given
+            pairs.act(actions)
 
-        # The true last observation of finished episodes: truncations are bootstrapped from it.
-        real_next_obs = common.true_next_obs(next_obs, info)
+        # TRY NOT TO MODIFY: save data to reply buffer; handle `final_obs`
+        real_next_obs = next_obs.copy()
+        if "_final_obs" in infos:  # truncations are bootstrapped from the true last observation
+            for idx in np.flatnonzero(infos["_final_obs"]):
+                real_next_obs[idx] = infos["final_obs"][idx]
         rb.add(obs, real_next_obs, actions - action_start, rewards, terminations)
+
+        # TRY NOT TO MODIFY: CRUCIAL step easy to overlook
         obs = next_obs
 
         # ALGO LOGIC: training.
@@ -399,7 +538,7 @@ def main(args: Args) -> dict[str, Any]:
                 optimizer.param_groups[0]["lr"] = frac * args.learning_rate
             # The store does not change during a phase, so the phase's batches are drawn and
             # categorised at once: the same as a lookup per batch, in one vectorised call.
-            n_batch, gamma, top_k = args.batch_size, args.gamma, args.top_k
+            n_batch = args.batch_size
             idx = rb.sample_idx(args.gradient_steps * n_batch, rng)
             phase_obs = torch.as_tensor(rb.obs[idx], device=device)
             phase_next = torch.as_tensor(rb.next_obs[idx], device=device)
@@ -409,9 +548,10 @@ def main(args: Args) -> dict[str, Any]:
             phase_prior = None
             if store is not None:
                 lookup = rb.next_obs[idx] if args.prior_state == "next" else rb.obs[idx]
-                categories = store.categorize(lookup)
-                phase_prior = store.prior_torch(categories, device)
-            tnf, chunk_end = args.target_network_frequency, 0
+                phase_categories = store.categorize(lookup)
+                phase_prior = store.prior_torch(phase_categories, device)
+            tnf = args.target_network_frequency
+            chunk_end = 0
             for g in range(args.gradient_steps):
                 if g == chunk_end:  # one target pass for every batch until the target net changes
                     chunk_start = g
@@ -419,39 +559,59 @@ def main(args: Args) -> dict[str, Any]:
                     rows = slice(g * n_batch, min(chunk_end, args.gradient_steps) * n_batch)
                     target_q = target_network(phase_next[rows])
                     if args.munchausen:  # Q⁻ at s as well: the bonus is τ ln π(a|s)
-                        q_now = target_network(phase_obs[rows])
-                        sampled = (phase_actions[rows], phase_rewards[rows], phase_not_done[rows])
-                        m_flags = (args.munchausen_alpha, args.munchausen_tau, args.munchausen_clip)
-                        td_targets = munchausen_target(q_now, *sampled, target_q, gamma, *m_flags)
+                        td_targets = munchausen_target(
+                            target_network(phase_obs[rows]),
+                            phase_actions[rows],
+                            phase_rewards[rows],
+                            phase_not_done[rows],
+                            target_q,
+                            args.gamma,
+                            args.munchausen_alpha,
+                            args.munchausen_tau,
+                            args.munchausen_clip,
+                        )
                     else:
                         select_q = q_network(phase_next[rows]) if args.double else target_q
                         prior = None if phase_prior is None else phase_prior[rows]
-                        b = discrete_preference(select_q, prior, beta, args.smoothing, temp, top_k)
+                        b = discrete_preference(
+                            select_q, prior, beta, args.smoothing, temp, args.top_k
+                        )
                         next_value = expected_value(target_q, b)  # Σ_a b(a|s') Q⁻(s', a)
-                        td_targets = phase_rewards[rows] + gamma * phase_not_done[rows] * next_value
+                        td_targets = (
+                            phase_rewards[rows] + args.gamma * phase_not_done[rows] * next_value
+                        )
                 batch = slice(g * n_batch, (g + 1) * n_batch)
                 td_target = td_targets[batch.start - chunk_start * n_batch :][:n_batch]
                 with torch.enable_grad():
                     old_val = q_network(phase_obs[batch]).gather(1, phase_actions[batch])[:, 0]
                     loss = F.smooth_l1_loss(old_val, td_target)
+
+                # optimize the model
                 online_flat.zero_grad()
                 loss.backward()
                 online_flat.clip_grad_norm_(args.max_grad_norm)
                 optimizer.step()
                 n_gradient_steps += 1
 
+                # update target network
                 if n_gradient_steps % args.target_network_frequency == 0:
                     target_flat.lerp_(online_flat, args.tau)
 
             # .item() syncs and a JSON line: at the phase after each multiple of log_every
             if global_step % args.log_every < args.train_frequency:
                 sps = int(global_step / max(time.time() - start_time - eval_time, 1e-9))
-                record = {"losses/td_loss": loss.item(), "losses/q_values": old_val.mean().item()}
-                record |= {"charts/SPS": sps, "charts/epsilon": epsilon}
-                record |= {"charts/gradient_steps": n_gradient_steps, "cbd/temperature": temp}
-                record["cbd/beta"] = beta if store is not None else 0.0
+                record = {
+                    "losses/td_loss": loss.item(),
+                    "losses/q_values": old_val.mean().item(),
+                    runlog.SPS_KEY: sps,
+                    "charts/epsilon": epsilon,
+                    "charts/gradient_steps": n_gradient_steps,
+                    "cbd/temperature": temp,
+                    "cbd/beta": beta,
+                }
                 if store is not None:
-                    record["cbd/prior_entropy"] = float(store.prior_entropy(categories).mean())
+                    entropy = store.prior_entropy(phase_categories).mean()
+                    record["cbd/prior_entropy"] = float(entropy)
                     record["cbd/categories_used"] = store.categories_used
                 logger.log(global_step, record)
 
@@ -462,33 +622,54 @@ def main(args: Args) -> dict[str, Any]:
             eval_time += time.time() - eval_start
             last_eval = float(returns.mean())
             sps = int(global_step / max(time.time() - start_time - eval_time, 1e-9))
-            std, final = float(returns.std()), global_step >= args.total_timesteps
-            record = {"eval/episodic_return": last_eval, "charts/SPS": sps}
-            logger.log(global_step, record | {"eval/episodic_return_std": std, "final": final})
+            record = {
+                runlog.EVAL_KEY: last_eval,
+                runlog.SPS_KEY: sps,
+                "eval/episodic_return_std": float(returns.std()),
+                runlog.FINAL_KEY: global_step >= args.total_timesteps,
+            }
+            logger.log(global_step, record)
 
         if ckpt.due(global_step):
-            prior = info["cbd"]["prior"] if "cbd" in info else None
             state = dict(global_step=global_step, gradient_steps=n_gradient_steps)
             state |= dict(next_train=next_train, next_eval=next_eval, last_eval=last_eval)
-            ckpt.save(global_step, live | state | dict(obs=obs, prior=prior), envs, store)
+            state |= dict(returns=returns, obs=obs)
+            ckpt.save(global_step, live | state, envs, store)
         postfix = global_step % 500 < args.num_envs  # the bar's text: not every step
         progress.at(global_step, **(episodes.postfix(last_eval) if postfix else {}))
 
     sps = int(global_step / max(time.time() - start_time - eval_time, 1e-9))
     progress.close()
     if args.save_model:
-        meta = {"env_id": args.env_id, "hidden_sizes": list(args.hidden_sizes)}
-        meta |= {"dueling": args.dueling, "env_kwargs": env_kwargs, "frame_stack": args.frame_stack}
-        if store is not None:
-            envs.flush()  # the wrapper credits pairs in batches; save every executed pair
-        q, target = q_network.state_dict(), target_network.state_dict()
-        common.save_model(run_dir, {"q_network": q, "target_network": target, "meta": meta}, store)
+        meta = {
+            "env_id": args.env_id,
+            "hidden_sizes": list(args.hidden_sizes),
+            "dueling": args.dueling,
+            "env_kwargs": env_kwargs,
+            "frame_stack": args.frame_stack,
+        }
+        model = {
+            "q_network": q_network.state_dict(),
+            "target_network": target_network.state_dict(),
+            "meta": meta,
+        }
+        models.save_model(run_dir, model, store)  # every executed pair credited first
+
     envs.close()
     eval_envs.close()
     logger.close()
-    common.finish_run(run_dir, {"eval/episodic_return": last_eval, "charts/SPS": sps}, args.track)
-    summary = {"run_dir": run_dir, "eval/episodic_return": last_eval, "charts/SPS": sps}
-    return {**summary, "gradient_steps": n_gradient_steps}
+    runlog.finish_run(run_dir, global_step, last_eval, sps, args.track)
+    return {
+        "run_dir": run_dir,
+        "global_step": global_step,
+        runlog.EVAL_KEY: last_eval,
+        runlog.SPS_KEY: float(sps),
+        "eval_returns": returns.tolist(),
+        "gradient_steps": n_gradient_steps,
+        "beta": beta,
+        "agent": q_network,
+        "store": store,
+    }
 
 
 def run_cli() -> None:

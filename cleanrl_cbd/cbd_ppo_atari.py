@@ -26,10 +26,13 @@ Run:
 
 from __future__ import annotations
 
+import random
 import time
+from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
+import gymnasium as gym
 import numpy as np
 import torch
 import torch.nn as nn
@@ -39,22 +42,21 @@ from torch import Tensor
 
 from cbd_wrappers import BeliefStore, ConstantSchedule, LinearSchedule, reported_categories
 from cbd_wrappers.preference import categorical_entropy, mixture_log_probs, sample_categorical
-from cleanrl_cbd import common
-from cleanrl_cbd.checkpoint import Checkpointer
-from cleanrl_cbd.utils import cli, models
+from cleanrl_cbd.utils import cli, models, runlog
+from cleanrl_cbd.utils.checkpoint import Checkpointer
 from cleanrl_cbd.utils.checks import check_ppo_flags as check_args  # noqa: F401 (tests use it)
 from cleanrl_cbd.utils.checks import validate_ppo as validate
+from cleanrl_cbd.utils.cli import AblationArgs, RunArgs
+from cleanrl_cbd.utils.episodes import EpisodeLog, first_episode_returns
+from cleanrl_cbd.utils.perf import SectionTimer
 from cleanrl_cbd.utils.progress import Progress
 
 
 @dataclass
-class Args(common.AblationArgs, common.RunArgs):
+class Args(AblationArgs, RunArgs):
     """Train CBDPPO (PPO acting on a mix of its policy and per-category beliefs over actions)
     on an Atari game, or, with --no-cbd, plain PPO on the same code. A run writes config.json,
     metrics.jsonl and TensorBoard logs into --output-dir/<run name>."""
-
-    exp_name: str = "cbd_ppo_atari"
-    """the name of this experiment"""
 
     # Algorithm specific arguments
     env_id: str = "ALE/Breakout-v5"
@@ -113,6 +115,8 @@ class Args(common.AblationArgs, common.RunArgs):
     """Dirichlet smoothing of the action frequencies (P_k is never 0)"""
     cbd_decay: float = 1.0
     """forgetting factor of the action frequencies per observed pair (1 = plain counts)"""
+    cbd_flush_every: int = 1
+    """executed pairs are credited to the store in batches of this many (1: every step)"""
     beta_start: float = 0.0
     """β at step 0"""
     beta_final: float = 0.2
@@ -139,6 +143,50 @@ class Args(common.AblationArgs, common.RunArgs):
     """the number of iterations (computed in runtime)"""
 
 
+def make_env(
+    env_id: str,
+    video_dir: str | None = None,
+    max_episode_steps: int | None = None,
+    frame_stack: int = 4,
+    env_kwargs: Mapping[str, Any] | None = None,
+) -> gym.Env:
+    """An ALE v5 game with Gymnasium's own ``AtariPreprocessing``: uint8 (4, 84, 84) frames.
+
+    ``AtariPreprocessing`` skips 4 frames (max-pooling the last two), starts with up to 30
+    no-ops and resizes to 84×84 grayscale; the game is made with ``frameskip=1`` because v5 ids
+    skip 4 frames themselves. Sticky actions stay at the v5 default (0.25). A lost life does
+    not end the episode (the loop decides what it means). ``video_dir`` records videos;
+    ``max_episode_steps`` adds a ``TimeLimit`` in agent steps; ``env_kwargs`` go to ``gym.make``.
+
+    Example:
+        >>> make_env("ALE/Pong-v5").observation_space.shape
+        (4, 84, 84)
+    """
+    cli.import_ale()
+    render_mode = "rgb_array" if video_dir else None
+    env = gym.make(env_id, frameskip=1, render_mode=render_mode, **dict(env_kwargs or {}))
+    if video_dir:
+        env = gym.wrappers.RecordVideo(env, video_dir)
+    env = gym.wrappers.AtariPreprocessing(env, noop_max=30, frame_skip=4)
+    if max_episode_steps is not None:
+        env = gym.wrappers.TimeLimit(env, max_episode_steps=max_episode_steps)
+    return gym.wrappers.FrameStackObservation(env, frame_stack)
+
+
+def make_vector_env(
+    args: Args, n: int, video_dir: str | None = None, max_steps: int | None = None
+) -> VectorEnv:
+    """``n`` games of ``args.env_id`` with ``--env-kwargs`` (the first recorded into
+    ``video_dir``), Sync or Async (``--async-envs``), with SAME_STEP autoreset (a truncation
+    bootstrap needs ``final_obs``) and statistics on the raw score."""
+    kwargs = cli.parse_env_kwargs(args.env_kwargs)
+    videos = [video_dir] + [None] * (n - 1)
+    fns = [lambda v=v: make_env(args.env_id, v, max_steps, env_kwargs=kwargs) for v in videos]
+    mode = gym.vector.AutoresetMode.SAME_STEP
+    vector_cls = gym.vector.AsyncVectorEnv if args.async_envs else gym.vector.SyncVectorEnv
+    return gym.wrappers.vector.RecordEpisodeStatistics(vector_cls(fns, autoreset_mode=mode))
+
+
 def layer_init(layer: nn.Module, std: float = np.sqrt(2), bias_const: float = 0.0) -> nn.Module:
     torch.nn.init.orthogonal_(layer.weight, std)
     torch.nn.init.constant_(layer.bias, bias_const)
@@ -151,11 +199,16 @@ class Agent(nn.Module):
     def __init__(self, n_actions: int) -> None:
         super().__init__()
         self.network = nn.Sequential(
-            layer_init(nn.Conv2d(4, 32, 8, stride=4)), nn.ReLU(),
-            layer_init(nn.Conv2d(32, 64, 4, stride=2)), nn.ReLU(),
-            layer_init(nn.Conv2d(64, 64, 3, stride=1)), nn.ReLU(), nn.Flatten(),
-            layer_init(nn.Linear(64 * 7 * 7, 512)), nn.ReLU(),
-        )  # fmt: skip
+            layer_init(nn.Conv2d(4, 32, 8, stride=4)),
+            nn.ReLU(),
+            layer_init(nn.Conv2d(32, 64, 4, stride=2)),
+            nn.ReLU(),
+            layer_init(nn.Conv2d(64, 64, 3, stride=1)),
+            nn.ReLU(),
+            nn.Flatten(),
+            layer_init(nn.Linear(64 * 7 * 7, 512)),
+            nn.ReLU(),
+        )
         self.actor = layer_init(nn.Linear(512, n_actions), std=0.01)
         self.critic = layer_init(nn.Linear(512, 1), std=1)
 
@@ -213,7 +266,8 @@ def evaluate(
     moves the training RNG, and two evaluations of one agent are identical."""
     device = next(agent.parameters()).device
     rng = np.random.default_rng(seed)
-    n, n_actions = envs.num_envs, int(envs.single_action_space.n)
+    n = envs.num_envs
+    n_actions = int(envs.single_action_space.n)
     log_uniform = torch.full((n, n_actions), -np.log(n_actions), device=device)
 
     def policy(obs: np.ndarray) -> np.ndarray:
@@ -225,56 +279,66 @@ def evaluate(
         explore = rng.random(n) < epsilon  # both draws every step: a fixed stream per seed
         return np.where(explore, rng.integers(n_actions, size=n), greedy)
 
-    return common.first_episode_returns(envs, policy, seed)
+    return first_episode_returns(envs, policy, seed)
 
 
-def eval_only(args: Args) -> dict[str, Any]:
+def eval_only(args: Args) -> runlog.RunResult:
     """Evaluate --load-model's agent with the beliefs and the final β saved beside it."""
     model, meta = models.read_for_eval(args, ["agent"], "cbd_ppo_atari")
-    envs = common.atari_vector_env(args, args.eval_episodes, None, args.eval_max_steps)
+    envs = make_vector_env(args, args.eval_episodes, None, args.eval_max_steps)
     agent = Agent(int(envs.single_action_space.n))
     agent.load_state_dict(model["agent"])
     store = models.beliefs_beside(str(args.load_model), envs)
     beta = float(meta.get("beta", 0.0))
     scores = evaluate(agent, store, beta, envs, args.seed + 10_000, args.eval_epsilon)
     envs.close()
-    name = f"{args.env_id.replace('/', '_')}__eval__{args.seed}__{common.run_timestamp()}"
+    name = runlog.default_run_name(args.env_id, "eval", args.seed)
     return models.write_eval_only(args, name, scores)
 
 
-def main(args: Args) -> dict[str, Any]:
-    """Train (or evaluate: ``eval_only``); return the run folder, its numbers, agent and store."""
+def main(args: Args) -> runlog.RunResult:
+    """Train (or, with ``eval_only``, evaluate) and return the run's result."""
     validate(args)
     if args.eval_only:
         return eval_only(args)
     variant = "cbdppo" if args.cbd else "ppo"
-    device = common.pick_device(args.cuda)
-    name = f"{args.env_id.replace('/', '_')}__{variant}__{args.seed}__{common.run_timestamp()}"
-    extra = {"variant": variant, "device": str(device), "ale_py": common.import_ale().__version__}
-    run_dir, logger = common.start_run(args, name, extra)
-    episodes = common.EpisodeLog(logger)
+    device = torch.device("cuda" if torch.cuda.is_available() and args.cuda else "cpu")
+    name = runlog.default_run_name(args.env_id, variant, args.seed)
+    extra = {"variant": variant, "device": str(device), "ale_py": cli.import_ale().__version__}
+    run_dir, logger = runlog.start_run(args, name, extra)
+    episodes = EpisodeLog(logger)
 
     # TRY NOT TO MODIFY: seeding
-    common.seed_everything(args.seed, args.torch_deterministic, args.threads)
+    random.seed(args.seed)
+    np.random.seed(args.seed)  # noqa: NPY002 (libraries that still draw from the global RNG)
+    torch.manual_seed(args.seed)
+    torch.backends.cudnn.deterministic = args.torch_deterministic
+    if args.threads > 0:
+        torch.set_num_threads(args.threads)
+    # Adam's moments of dead ReLU units decay into the denormal range, where CPU arithmetic is
+    # many times slower; flushing them to zero changes only values below 1.2e-38.
+    torch.set_flush_denormal(True)
     shuffle_rng = np.random.default_rng(args.seed)
 
     # env setup
     video_dir = f"{run_dir}/videos" if args.capture_video else None
-    envs = common.atari_vector_env(args, args.num_envs, video_dir, args.max_episode_steps)
+    envs = make_vector_env(args, args.num_envs, video_dir, args.max_episode_steps)
     eval_envs = None
     if args.eval_episodes > 0:
-        eval_envs = common.atari_vector_env(args, args.eval_episodes, None, args.eval_max_steps)
-    obs_space, act_space = envs.single_observation_space, envs.single_action_space
-    n_actions = int(act_space.n)  # every ALE game has a Discrete action space
+        eval_envs = make_vector_env(args, args.eval_episodes, None, args.eval_max_steps)
+    obs_space = envs.single_observation_space
+    n_actions = int(envs.single_action_space.n)  # every ALE game has a Discrete action space
 
     agent = Agent(n_actions).to(device)
     optimizer = optim.Adam(agent.parameters(), lr=args.learning_rate, eps=1e-5, fused=True)
 
-    # CBD: the store lives in the main process; one batched categorise per step for all envs.
-    store: BeliefStore | None = None
+    # CBD: the store categorises each observation once and learns from the executed pairs; it
+    # lives in the main process, one batched call per step for all envs.
+    store = None
+    pairs = None
     beta_schedule: ConstantSchedule | LinearSchedule = ConstantSchedule(0.0)
     if args.cbd:
-        store = BeliefStore(obs_space, act_space, seed=args.seed, **cli.store_settings(args))
+        store, pairs = cli.make_store(args, envs)
         duration = max(1.0, args.beta_fraction * args.total_timesteps)
         beta_schedule = LinearSchedule(args.beta_start, args.beta_final, duration=duration)
     # --no-cbd blends a uniform prior at β = 0: the same code path, exactly log π.
@@ -286,23 +350,37 @@ def main(args: Args) -> dict[str, Any]:
     obs = torch.zeros(shape + obs_space.shape, dtype=torch.uint8, device=device)
     actions = torch.zeros(shape, dtype=torch.long, device=device)
     logprobs = torch.zeros(shape, device=device)
-    rewards, ends, values = (torch.zeros(shape, device=device) for _ in range(3))
+    rewards = torch.zeros(shape, device=device)
+    ends = torch.zeros(shape, device=device)
+    values = torch.zeros(shape, device=device)
     log_priors = torch.zeros(shape + (n_actions,), device=device)
     betas = torch.zeros(shape, device=device)
 
     # TRY NOT TO MODIFY: start the game
     global_step = 0
-    timer = common.SectionTimer()
+    n_updates = 0
+    timer = SectionTimer()
     eval_history: list[tuple[int, float]] = []
     next_eval = args.eval_every if args.eval_every > 0 else None
     next_obs_np, info = envs.reset(seed=args.seed)
-    live, first = dict(agent=agent, optimizer=optimizer, shuffle_rng=shuffle_rng), 1
+    live = dict(agent=agent, optimizer=optimizer, shuffle_rng=shuffle_rng)
+    if pairs is not None:
+        live["pairs"] = pairs
+    first = 1
     ckpt = Checkpointer(run_dir, args, "cbd_ppo_atari", logger)
     if args.resume:  # ALE's state is not captured: its episodes restart from a derived seed
-        v = ckpt.resume(live, envs, store)
-        first, global_step, next_eval = v["iteration"], v["step"], v["next_eval"]
-        next_obs_np, info = v.get("__reset__") or (v["next_obs"], {"lives": v["prev_lives"]})
-        eval_history = [(int(step), float(mean)) for step, mean in v["evals"]]
+        saved = ckpt.resume(live, envs, store)
+        first = saved["iteration"]
+        global_step = saved["step"]
+        next_eval = saved["next_eval"]
+        n_updates = saved["updates"]
+        if "__reset__" in saved:
+            next_obs_np, info = saved["__reset__"]
+        else:
+            next_obs_np = saved["next_obs"]
+            info = {"lives": saved["prev_lives"]}
+        eval_history = [(int(step), float(mean)) for step, mean in saved["evals"]]
+    eval_scores: list[float] = []
     next_obs = torch.as_tensor(next_obs_np, device=device)
     prev_lives = np.asarray(info.get("lives", np.zeros(args.num_envs)), dtype=np.int64)
 
@@ -310,16 +388,18 @@ def main(args: Args) -> dict[str, Any]:
     def value_of(frames: np.ndarray) -> np.ndarray:
         return agent.get_value(torch.as_tensor(frames, device=device)).cpu().numpy()
 
-    def run_eval(step: int) -> None:
+    def run_eval(step: int) -> list[float]:
         if eval_envs is None:
-            return
+            return []
         timer.start()
-        beta, eval_seed = beta_schedule(step), args.seed + 10_000
-        scores = evaluate(agent, store, beta, eval_envs, eval_seed, args.eval_epsilon)
-        mean, std = float(np.mean(scores)), float(np.std(scores))
+        beta = beta_schedule(step)
+        scores = evaluate(agent, store, beta, eval_envs, args.seed + 10_000, args.eval_epsilon)
+        mean = float(np.mean(scores))
         eval_history.append((step, mean))
-        logger.log(step, {"eval/episodic_return": mean, "eval/episodic_return_std": std})
+        record = {runlog.EVAL_KEY: mean, "eval/episodic_return_std": float(np.std(scores))}
+        logger.log(step, record)
         timer.lap("eval")
+        return scores
 
     progress = Progress.of(args, args.num_iterations * args.batch_size, episodes)
     start_time = time.perf_counter()
@@ -335,9 +415,10 @@ def main(args: Args) -> dict[str, Any]:
             obs[step] = next_obs
             timer.start()
             log_prior = log_uniform
-            if store is not None:  # categorised once: the prior's category is the one credited
-                z, k = store.encode(next_obs_np)
-                log_prior = store.prior_torch(reported_categories(k), device).log()
+            if store is not None:  # CBD: s_t is categorised once, for its prior and for its credit
+                z, categories = store.encode(next_obs_np)
+                pairs.observe(z, categories)
+                log_prior = store.prior_torch(reported_categories(categories), device).log()
             timer.lap("categorize")
 
             # ALGO LOGIC: act with b_old = (1 - β) π_old + β P_k and keep log b_old(a)
@@ -347,17 +428,21 @@ def main(args: Args) -> dict[str, Any]:
                 # One sampling path for CBD and PPO alike, so β = 0 draws the same numbers.
                 action = sample_categorical(log_b.exp(), torch.rand(args.num_envs, device=device))
                 logprobs[step] = log_b.gather(1, action[:, None]).squeeze(1)
-            values[step], actions[step] = value, action
-            log_priors[step], betas[step] = log_prior, beta
+            values[step] = value
+            actions[step] = action
+            log_priors[step] = log_prior
+            betas[step] = beta
             action_np = action.cpu().numpy()
+            if store is not None:  # checked before the envs move: a bad action changes nothing
+                store.check_actions(action_np, args.num_envs)
             timer.lap("act")
-            if store is not None:  # credit the executed action to the state it is taken in
-                store.credit(z, store.check_actions(action_np, args.num_envs), k)
-            timer.lap("observe")
 
             # TRY NOT TO MODIFY: execute the game and log data.
             next_obs_np, reward, terminations, truncations, info = envs.step(action_np)
             timer.lap("env")
+            if store is not None:  # CBD: credit (s_t, a_t) to the category s_t was given
+                pairs.act(action_np)
+            timer.lap("observe")
 
             # A lost life is terminal for learning only (EpisodicLife); truncations bootstrap.
             lives = np.asarray(info.get("lives", prev_lives), dtype=np.int64)
@@ -384,10 +469,14 @@ def main(args: Args) -> dict[str, Any]:
             )
 
         # flatten the batch
-        b_obs, b_log_priors = obs.flatten(0, 1), log_priors.flatten(0, 1)
-        b_logprobs, b_actions, b_advantages, b_returns, b_values, b_betas = (
-            x.reshape(-1) for x in (logprobs, actions, advantages, returns, values, betas)
-        )
+        b_obs = obs.reshape((-1,) + obs_space.shape)
+        b_log_priors = log_priors.reshape(-1, n_actions)
+        b_logprobs = logprobs.reshape(-1)
+        b_actions = actions.reshape(-1)
+        b_advantages = advantages.reshape(-1)
+        b_returns = returns.reshape(-1)
+        b_values = values.reshape(-1)
+        b_betas = betas.reshape(-1)
 
         # Optimizing the policy and value network
         b_inds = np.arange(args.batch_size)
@@ -427,11 +516,13 @@ def main(args: Args) -> dict[str, Any]:
                 loss.backward()
                 nn.utils.clip_grad_norm_(agent.parameters(), args.max_grad_norm)
                 optimizer.step()
+                n_updates += 1
 
             if args.target_kl is not None and approx_kl > args.target_kl:
                 break
 
-        y_pred, y_true = b_values.cpu().numpy(), b_returns.cpu().numpy()
+        y_pred = b_values.cpu().numpy()
+        y_true = b_returns.cpu().numpy()
         var_y = np.var(y_true)
         explained_var = np.nan if var_y == 0 else 1 - np.var(y_true - y_pred) / var_y
         timer.lap("update")
@@ -451,33 +542,42 @@ def main(args: Args) -> dict[str, Any]:
             cbd_metrics["cbd/categories_used"] = store.categories_used
             cbd_metrics["cbd/fitted"] = float(store.fitted)
         lr = optimizer.param_groups[0]["lr"]
-        record = {"charts/learning_rate": lr, **last_losses, **cbd_metrics, "charts/SPS": sps}
+        record = {"charts/learning_rate": lr, **last_losses, **cbd_metrics, runlog.SPS_KEY: sps}
         logger.log(global_step, record)
         progress.at(global_step, sps=int(sps))
         if ckpt.due(global_step):
             state = dict(iteration=iteration + 1, step=global_step, next_eval=next_eval)
             state |= dict(next_obs=next_obs_np, prev_lives=prev_lives, evals=eval_history)
+            state["updates"] = n_updates
             ckpt.save(global_step, live | state, envs, store)
 
     progress.close()
-    run_eval(global_step)
+    eval_scores = run_eval(global_step)
     logger.log(global_step, timer.record())
 
     if args.save_model:
         meta = {"env_id": args.env_id, "env_kwargs": cli.parse_env_kwargs(args.env_kwargs)}
         meta["beta"] = float(beta_schedule(global_step))  # the final evaluation's β
         model = {"agent": agent.state_dict(), "optimizer": optimizer.state_dict(), "meta": meta}
-        common.save_model(run_dir, model, store)
+        models.save_model(run_dir, model, store)
 
     envs.close()
     if eval_envs is not None:
         eval_envs.close()
     logger.close()
     last_eval = eval_history[-1][1] if eval_history else float("nan")
-    summary = {"global_step": global_step, "charts/SPS": sps, "eval/episodic_return": last_eval}
-    common.finish_run(run_dir, summary, args.track)
-    out = {"run_dir": run_dir, "global_step": global_step, "sps": sps, "eval": eval_history}
-    return out | {"timings": timer.seconds, "losses": last_losses, "agent": agent, "store": store}
+    runlog.finish_run(run_dir, global_step, last_eval, sps, args.track)
+    return {
+        "run_dir": run_dir,
+        "global_step": global_step,
+        runlog.EVAL_KEY: last_eval,
+        runlog.SPS_KEY: sps,
+        "eval_returns": list(eval_scores),
+        "gradient_steps": n_updates,
+        "beta": float(beta_schedule(global_step)),
+        "agent": agent,
+        "store": store,
+    }
 
 
 def run_cli() -> None:

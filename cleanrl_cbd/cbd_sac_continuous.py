@@ -17,6 +17,7 @@ Run:  python cleanrl_cbd/cbd_sac_continuous.py --env-id Humanoid-v5
 from __future__ import annotations
 
 import os
+import random
 import time
 from dataclasses import dataclass
 from typing import Any, Literal
@@ -27,26 +28,25 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
-from cbd_wrappers import BeliefStore, CBDBeliefVectorWrapper, ConstantSchedule, LinearSchedule
+from cbd_wrappers import BeliefStore, ConstantSchedule, LinearSchedule, reported_categories
 from cbd_wrappers.preference import gaussian_preference, sample_squashed
-from cleanrl_cbd import common
-from cleanrl_cbd.checkpoint import Checkpointer
-from cleanrl_cbd.common import ContinuousReplayBuffer as ReplayBuffer
-from cleanrl_cbd.utils import cli, models
+from cleanrl_cbd.utils import cli, models, runlog
+from cleanrl_cbd.utils.buffers import ContinuousReplayBuffer as ReplayBuffer
+from cleanrl_cbd.utils.checkpoint import Checkpointer
 from cleanrl_cbd.utils.checks import check_sac_flags as check_args  # noqa: F401 (tests use it)
 from cleanrl_cbd.utils.checks import validate_sac as validate
+from cleanrl_cbd.utils.cli import AblationArgs, RunArgs
+from cleanrl_cbd.utils.episodes import EpisodeLog, first_episode_returns
+from cleanrl_cbd.utils.perf import OneThread
 from cleanrl_cbd.utils.progress import Progress
 
 
 @dataclass
-class Args(common.AblationArgs, common.RunArgs):
+class Args(AblationArgs, RunArgs):
     """Train CBDSAC (Soft Actor-Critic whose actor is blended with Gaussian beliefs over the
     actions taken in each category of states) on a Gymnasium env with continuous actions, or,
     with --no-cbd, plain SAC on the same code. A run writes config.json, metrics.jsonl and
     TensorBoard logs into --output-dir/<run name>."""
-
-    exp_name: str = "cbd_sac_continuous"
-    """the name of this experiment"""
 
     # Algorithm specific arguments
     env_id: str = "Humanoid-v5"
@@ -194,7 +194,8 @@ def evaluate(
 
     Env i starts from seed + i every time, so evaluations are comparable; no random numbers are
     drawn, so an evaluation in the middle of training changes nothing."""
-    act_dim, device = actor.fc_mean.out_features, actor.action_scale.device
+    act_dim = actor.fc_mean.out_features
+    device = actor.action_scale.device
 
     def policy(obs: np.ndarray) -> np.ndarray:
         prior = belief_prior(store, categorize(store, obs), act_dim, device)
@@ -204,8 +205,8 @@ def evaluate(
             action = torch.tanh(mean) * actor.action_scale + actor.action_bias
         return action.cpu().numpy().reshape(len(obs), *envs.single_action_space.shape)
 
-    with common.OneThread():  # a few rows per forward: see OneThread
-        return common.first_episode_returns(envs, policy, seed)
+    with OneThread():  # a few rows per forward: see OneThread
+        return first_episode_returns(envs, policy, seed)
 
 
 def make_eval_envs(env_id: str, n: int, kwargs: Any = None) -> gym.vector.VectorEnv:
@@ -213,7 +214,7 @@ def make_eval_envs(env_id: str, n: int, kwargs: Any = None) -> gym.vector.Vector
     return gym.wrappers.vector.RecordEpisodeStatistics(envs)
 
 
-def eval_only(args: Args) -> dict[str, Any]:
+def eval_only(args: Args) -> runlog.RunResult:
     """Evaluate --load-model's actor with the beliefs and the final β saved beside it."""
     model, meta = models.read_for_eval(args, ["actor"], "cbd_sac_continuous")
     kwargs = cli.parse_env_kwargs(args.env_kwargs) or meta.get("env_kwargs", {})
@@ -224,40 +225,48 @@ def eval_only(args: Args) -> dict[str, Any]:
     store = models.beliefs_beside(str(args.load_model), envs)
     returns = evaluate(actor, store, envs, args.seed + 100_000, float(meta.get("beta", 0.0)))
     envs.close()
-    name = f"{args.env_id}__eval__{args.seed}__{common.run_timestamp()}"
+    name = runlog.default_run_name(args.env_id, "eval", args.seed)
     return models.write_eval_only(args, name, returns)
 
 
-def main(args: Args) -> dict[str, Any]:
-    """Train (or, with ``eval_only``, evaluate) and return a summary of the run."""
+def main(args: Args) -> runlog.RunResult:
+    """Train (or, with ``eval_only``, evaluate) and return the run's result."""
     validate(args)
     if args.eval_only:
         return eval_only(args)
     env_kwargs = cli.parse_env_kwargs(args.env_kwargs)
     eval_envs = make_eval_envs(args.env_id, max(1, args.eval_episodes), env_kwargs)
     variant = "cbdsac" if args.cbd else "sac"
-    default_name = f"{args.env_id}__{variant}__{args.seed}__{common.run_timestamp()}"
-    run_dir, logger = common.start_run(args, default_name, {"variant": variant})
-    episodes = common.EpisodeLog(logger)
+    default_name = runlog.default_run_name(args.env_id, variant, args.seed)
+    run_dir, logger = runlog.start_run(args, default_name, {"variant": variant})
+    episodes = EpisodeLog(logger)
 
     # TRY NOT TO MODIFY: seeding
-    common.seed_everything(args.seed, args.torch_deterministic, args.threads)
-    device = common.pick_device(args.cuda)
+    random.seed(args.seed)
+    np.random.seed(args.seed)  # noqa: NPY002 (libraries that still draw from the global RNG)
+    torch.manual_seed(args.seed)
+    torch.backends.cudnn.deterministic = args.torch_deterministic
+    if args.threads > 0:
+        torch.set_num_threads(args.threads)
+    # Adam's moments of dead ReLU units decay into the denormal range, where CPU arithmetic is
+    # many times slower; flushing them to zero changes only values below 1.2e-38.
+    torch.set_flush_denormal(True)
+    device = torch.device("cuda" if torch.cuda.is_available() and args.cuda else "cpu")
 
     # env setup: SAME_STEP autoreset gives the true last observation in info["final_obs"]
     video_dir = os.path.join(run_dir, "videos")
     thunks = [make_env(args, i, video_dir) for i in range(args.num_envs)]
     envs = gym.vector.SyncVectorEnv(thunks, autoreset_mode=gym.vector.AutoresetMode.SAME_STEP)
     envs = gym.wrappers.vector.RecordEpisodeStatistics(envs)
-    store: BeliefStore | None = None
+    # CBD: the store categorises each observation once and learns from the executed pairs
+    store = None
+    pairs = None
     if args.cbd:
-        spaces = (envs.single_observation_space, envs.single_action_space)
-        store = BeliefStore(*spaces, seed=args.seed, **cli.store_settings(args))
-        # The wrapper credits each executed (obs, action) pair to the store and categorises the
-        # new observations; β is applied here in the actor, not by the wrapper.
-        envs = CBDBeliefVectorWrapper(envs, store=store, flush_every=args.cbd_flush_every)
-    action_space, obs_shape = envs.single_action_space, envs.single_observation_space.shape
-    obs_dim, act_dim = int(np.prod(obs_shape)), int(np.prod(action_space.shape))
+        store, pairs = cli.make_store(args, envs)
+    action_space = envs.single_action_space
+    obs_shape = envs.single_observation_space.shape
+    obs_dim = int(np.prod(obs_shape))
+    act_dim = int(np.prod(action_space.shape))
 
     actor = Actor(obs_dim, action_space).to(device)
     qf1 = SoftQNetwork(obs_dim, act_dim).to(device)
@@ -294,52 +303,76 @@ def main(args: Args) -> dict[str, Any]:
     live |= dict(q_optimizer=q_optimizer, actor_optimizer=actor_optimizer)
     if args.autotune:
         live |= dict(log_alpha=log_alpha, a_optimizer=a_optimizer)
+    if pairs is not None:
+        live["pairs"] = pairs
     ckpt = Checkpointer(run_dir, args, "cbd_sac_continuous", logger)
 
     def run_eval(step: int, beta: float) -> list[float]:
         if not args.eval_episodes:
             return []
         returns = evaluate(actor, store, eval_envs, eval_seed, beta)
-        mean, std = float(np.mean(returns)), float(np.std(returns))
-        logger.log(step, {"eval/episodic_return": mean, "eval/episodic_return_std": std})
+        record = {runlog.EVAL_KEY: float(np.mean(returns))}
+        record["eval/episodic_return_std"] = float(np.std(returns))
+        logger.log(step, record)
         return returns
 
     # TRY NOT TO MODIFY: start the game
     start_time = time.time()
-    obs, infos = envs.reset(seed=args.seed)
+    obs, _ = envs.reset(seed=args.seed)
     num_iterations = args.total_timesteps // args.num_envs
     progress = Progress.of(args, num_iterations * args.num_envs, episodes)
-    n_updates, global_step, last_eval, last_log, start = 0, 0, 0, -100, 0
-    one_thread = common.OneThread()  # for acting: see OneThread
+    n_updates = 0
+    global_step = 0
+    last_eval = 0
+    last_log = -100
+    start = 0
+    one_thread = OneThread()  # for acting: see OneThread
     if args.resume:  # everything above was built as at the start; now the checkpoint's state
-        v = ckpt.resume(live, envs, store)
-        n_updates, last_eval, last_log = v["updates"], v["last_eval"], v["last_log"]
-        alpha, start = v["alpha"], v["iteration"]
-        obs, infos = v.get("__reset__") or (v["obs"], {"cbd": {"category": v["category"]}})
+        saved = ckpt.resume(live, envs, store)
+        n_updates = saved["updates"]
+        last_eval = saved["last_eval"]
+        last_log = saved["last_log"]
+        alpha = saved["alpha"]
+        start = saved["iteration"]
+        obs = saved["__reset__"][0] if "__reset__" in saved else saved["obs"]
     for iteration in range(start, num_iterations):
         global_step = iteration * args.num_envs  # env steps taken before this one
         beta = beta_schedule(global_step)
+        if store is not None:  # CBD: s_t is categorised once, for its prior and for its credit
+            z, categories = store.encode(obs)
+            pairs.observe(z, categories)
+            k = reported_categories(categories)
+        else:
+            k = categorize(None, obs)
+
         # ALGO LOGIC: put action logic here
         if global_step < args.learning_starts:
             actions = envs.action_space.sample()
         else:
             with torch.no_grad(), one_thread:
                 obs_t = torch.as_tensor(obs, dtype=torch.float32, device=device)
-                # The wrapper has categorised obs already: no second call per step.
-                k = infos["cbd"]["category"] if store is not None else categorize(None, obs)
                 prior = belief_prior(store, k, act_dim, device)
                 actions, _, _ = actor.get_action(obs_t, prior, beta)
             actions = actions.cpu().numpy().reshape(args.num_envs, *action_space.shape)
+        if store is not None:  # checked before the envs move: a bad action changes nothing
+            store.check_actions(actions, args.num_envs)
 
         # TRY NOT TO MODIFY: execute the game and log data.
         next_obs, rewards, terminations, truncations, infos = envs.step(actions)
         global_step += args.num_envs
         progress.at(global_step)
         episodes.record(global_step, infos)
+        if store is not None:  # CBD: credit (s_t, a_t) to the category s_t was given
+            pairs.act(actions)
 
-        # Truncation is bootstrapped from the true last observation, termination is not.
-        real_next_obs = common.true_next_obs(next_obs, infos, dtype=np.float32)
+        # TRY NOT TO MODIFY: save data to reply buffer; handle `final_obs`
+        real_next_obs = np.array(next_obs, dtype=np.float32)
+        if "_final_obs" in infos:  # truncations are bootstrapped from the true last observation
+            for idx in np.flatnonzero(infos["_final_obs"]):
+                real_next_obs[idx] = infos["final_obs"][idx]
         rb.add(np.asarray(obs, np.float32), real_next_obs, actions, rewards, terminations)
+
+        # TRY NOT TO MODIFY: CRUCIAL step easy to overlook
         obs = next_obs
 
         # ALGO LOGIC: training.
@@ -429,14 +462,13 @@ def main(args: Args) -> dict[str, Any]:
         if ckpt.due(global_step):
             state = dict(iteration=iteration + 1, updates=n_updates, alpha=alpha, obs=obs)
             state |= dict(last_eval=last_eval, last_log=last_log)
-            state["category"] = infos["cbd"]["category"] if store is not None else None
             ckpt.save(global_step, live | state, envs, store)
 
     progress.close()
-    if isinstance(envs, CBDBeliefVectorWrapper):
-        envs.flush()  # credit the last pairs before evaluating and saving the beliefs
+    if pairs is not None:
+        pairs.flush()  # credit the last pairs before evaluating and saving the beliefs
     final_sps = global_step / (time.time() - start_time)
-    logger.log(global_step, {"charts/SPS": int(final_sps)})
+    logger.log(global_step, {runlog.SPS_KEY: int(final_sps)})
     eval_returns = run_eval(global_step, beta)
 
     if args.save_model:
@@ -445,16 +477,24 @@ def main(args: Args) -> dict[str, Any]:
         if args.autotune:
             model["log_alpha"] = {"log_alpha": log_alpha.detach().cpu()}
         model["meta"] = {"env_id": args.env_id, "env_kwargs": env_kwargs, "beta": float(beta)}
-        common.save_model(run_dir, model, store)
+        models.save_model(run_dir, model, store)
 
     envs.close()
     eval_envs.close()
     logger.close()
-    summary = {"global_step": global_step, "charts/SPS": final_sps}
-    summary["eval/episodic_return"] = float(np.mean(eval_returns)) if eval_returns else np.nan
-    common.finish_run(run_dir, summary, args.track)
-    out = {"run_dir": run_dir, "global_step": global_step, "n_updates": n_updates}
-    return out | {"sps": final_sps, "eval_returns": eval_returns, "beta": beta, "replay_buffer": rb}
+    final_eval = float(np.mean(eval_returns)) if eval_returns else float("nan")
+    runlog.finish_run(run_dir, global_step, final_eval, final_sps, args.track)
+    return {
+        "run_dir": run_dir,
+        "global_step": global_step,
+        runlog.EVAL_KEY: final_eval,
+        runlog.SPS_KEY: final_sps,
+        "eval_returns": list(eval_returns),
+        "gradient_steps": n_updates,
+        "beta": float(beta),
+        "agent": actor,
+        "store": store,
+    }
 
 
 def run_cli() -> None:

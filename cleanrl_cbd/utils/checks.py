@@ -12,6 +12,7 @@ so that a run started from Python writes nothing for bad input either.
 from __future__ import annotations
 
 import math
+import os
 from typing import Any
 
 import gymnasium as gym
@@ -19,12 +20,12 @@ import numpy as np
 from gymnasium import spaces
 
 from cbd_wrappers.features import is_image_space
-from cleanrl_cbd import common
 from cleanrl_cbd.utils.cli import (
     check_env_id,
     check_run_flags,
     check_store_flags,
     env_spaces,
+    import_ale,
     parse_env_kwargs,
     require_above_zero,
     require_non_negative,
@@ -32,6 +33,14 @@ from cleanrl_cbd.utils.cli import (
     require_unit,
 )
 from cleanrl_cbd.utils.models import check_model
+
+
+def headless_rendering(capture_video: bool) -> None:
+    """Without a display, MuJoCo renders videos only through EGL (or OSMesa), and it reads its
+    back end when it is first imported: call this before any env is made."""
+    if capture_video and "DISPLAY" not in os.environ and "MUJOCO_GL" not in os.environ:
+        os.environ["MUJOCO_GL"] = "egl"
+
 
 # ---------------------------------------------------------------- cbd_dqn
 
@@ -82,7 +91,9 @@ def validate_dqn(args: Any) -> None:
     env = args.env_id
     if env.startswith("ALE/"):  # frames would pass the space checks, not the Atari protocol
         raise ValueError(f"cbd_dqn does not run Atari: use cbd_ppo_atari.py for {env}")
-    make = common.env_thunk(env, 0, 0, parse_env_kwargs(args.env_kwargs), args.frame_stack)
+    from cleanrl_cbd.cbd_dqn import make_env  # the script's own env, as its run will make it
+
+    make = make_env(env, 0, 0, parse_env_kwargs(args.env_kwargs), args.frame_stack)
     obs, act = env_spaces(make, env)
     if not isinstance(act, spaces.Discrete):
         use = f"{type(act).__name__}: use cbd_sac_continuous.py"
@@ -100,7 +111,7 @@ def validate_dqn(args: Any) -> None:
 def check_sac_flags(args: Any) -> None:
     """cbd_sac_continuous's flags; each message names the flag."""
     require_positive(args, "total_timesteps", "num_envs", "batch_size", "policy_frequency")
-    require_positive(args, "target_network_frequency", "cbd_flush_every")
+    require_positive(args, "target_network_frequency")
     require_non_negative(args, "learning_starts", "eval_episodes", "eval_every")
     if args.total_timesteps < args.num_envs:
         raise ValueError("--total-timesteps must be >= --num-envs")
@@ -116,7 +127,7 @@ def validate_sac(args: Any) -> None:
     """Everything cbd_sac_continuous checks before it writes: flags, env id, spaces, model."""
     check_run_flags(args)
     check_sac_flags(args)
-    common.headless_rendering(args.capture_video)  # before MuJoCo is first imported
+    headless_rendering(args.capture_video)  # before MuJoCo is first imported
     env = args.env_id
     kwargs = parse_env_kwargs(args.env_kwargs)
     obs, act = env_spaces(lambda: gym.make(env, **kwargs), env)
@@ -142,7 +153,7 @@ def check_ppo_flags(args: Any) -> None:
     """cbd_ppo_atari's flags (each message names the flag); fills in the derived sizes."""
     if not args.env_id.startswith("ALE/"):
         raise ValueError(f"--env-id must be an Atari id (ALE/<Game>-v5), got {args.env_id!r}")
-    common.import_ale()
+    import_ale()
     check_env_id(args.env_id)
     require_positive(args, "total_timesteps", "num_envs", "num_steps", "num_minibatches")
     require_positive(args, "update_epochs", "eval_max_steps")

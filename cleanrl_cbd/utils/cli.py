@@ -30,13 +30,17 @@ import os
 import sys
 import tempfile
 from collections.abc import Callable, Sequence
-from typing import Any, NoReturn
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any, Literal, NoReturn
 
 import gymnasium as gym
 
-from cleanrl_cbd import checkpoint
-from cleanrl_cbd.utils import models
+from cleanrl_cbd.utils import checkpoint, models, runlog
 from cleanrl_cbd.utils.renamed import NOT_HERE, as_flag, old_flags, rename_config
+
+if TYPE_CHECKING:
+    from cbd_wrappers.pair_rows import PairRows
+    from cbd_wrappers.store import BeliefStore
 
 # The largest --seed: derived seeds (eval envs at seed + 100_000, env i at seed + i) must stay
 # below numpy's 2**32 limit.
@@ -74,6 +78,63 @@ STORE_FIELDS = {
     "prior_count": "cbd_prior_count",
     "ablation": "cbd_ablation",
 }
+
+
+@dataclass
+class RunArgs:
+    """The flags every script shares and that are not the algorithm: seeding, device, logging,
+    output, the env's keyword arguments, checkpoints and evaluation of a saved model. A script's
+    Args subclasses it (tyro lists these first).
+
+    Example:
+        >>> RunArgs().threads
+        1
+    """
+
+    seed: int = 1
+    """seed of the experiment"""
+    torch_deterministic: bool = True
+    """if toggled, cuDNN runs deterministically (torch.backends.cudnn.deterministic)"""
+    cuda: bool = True
+    """if toggled, cuda will be used when available"""
+    threads: int = 1
+    """torch intra-op threads (0: one per core); one keeps a run at speed beside other runs"""
+    track: bool = False
+    """if toggled, track the run with Weights and Biases (pip install "cbd-rl[wandb]")"""
+    wandb_project_name: str = "cbd-rl"
+    """the wandb project's name"""
+    wandb_entity: str | None = None
+    """the entity (team) of the wandb project"""
+    capture_video: bool = False
+    """whether to record videos of the agent (first env) into <run>/videos"""
+    save_model: bool = False
+    """whether to save model.pt (network weights) and beliefs.npz into the run folder"""
+    output_dir: str = "runs"
+    """the folder that holds the run folders"""
+    run_name: str | None = None
+    """the run folder's name (None: <env>__<variant>__<seed>__<time>)"""
+    env_kwargs: str = "{}"
+    """JSON object of keyword arguments for gym.make (training, evaluation and video envs)"""
+    progress: bool = True
+    """show a progress bar on a terminal, or plain progress lines when stdout is not one"""
+    log_progress_every: int = 0
+    """env steps between the plain progress lines (0: every 10% of the run)"""
+    checkpoint_every: int = 0
+    """env steps between checkpoints into <run>/checkpoints (0: none); see --resume"""
+    resume: str | None = None
+    """a run folder to continue from its last checkpoint, with the flags it was started with"""
+    eval_only: bool = False
+    """only evaluate the model of --load-model, on the env it was trained on, and exit"""
+    load_model: str | None = None
+    """a model.pt for --eval-only (the beliefs.npz beside it is read too)"""
+
+
+@dataclass
+class AblationArgs:
+    """The ablations of the fair trial (benchmarks/PROTOCOL.md), for scripts with a store."""
+
+    cbd_ablation: Literal["none", "uniform-prior", "shuffled-categories"] = "none"
+    """ablation of CBD: uniform priors, or a random category for each observation"""
 
 
 class MissingPackage(ImportError):
@@ -152,12 +213,32 @@ def store_settings(args: Any) -> dict[str, Any]:
     return {key: getattr(args, name) for key, name in STORE_FIELDS.items() if hasattr(args, name)}
 
 
+def make_store(
+    args: Any, envs: gym.vector.VectorEnv, seed: int | None = None, **kwargs: Any
+) -> tuple[BeliefStore, PairRows]:
+    """The run's belief store, from the spaces of ``envs`` and the store flags (seeded with
+    ``seed``, by default ``--seed``; ``kwargs`` such as ``featurizer`` go to the store), and the
+    executed pairs that wait to be credited to it, ``--cbd-flush-every`` at a time.
+
+    A script categorises each observation once, ``z, k = store.encode(obs)``, acts, and hands the
+    pair to ``pairs``: ``pairs.observe(z, k)`` before the env steps, ``pairs.act(actions)`` after.
+    """
+    from cbd_wrappers.pair_rows import PairRows
+    from cbd_wrappers.store import BeliefStore
+
+    spaces = (envs.single_observation_space, envs.single_action_space)
+    seed = args.seed if seed is None else seed
+    store = BeliefStore(*spaces, seed=seed, **store_settings(args), **kwargs)
+    return store, PairRows(store, args.cbd_flush_every, width=envs.num_envs)
+
+
 def check_store_flags(args: Any) -> None:
     """The store flags, through the store's own rules (``BeliefStore.check_settings``), with
     messages that name the flags."""
     from cbd_wrappers.store import BeliefStore
 
     settings = {"alpha0": 1.0, **store_settings(args)}  # alpha0: Gaussian beliefs have none
+    require_positive(args, "cbd_flush_every")
     BeliefStore.check_settings(**settings, names={k: flag(v) for k, v in STORE_FIELDS.items()})
 
 
@@ -186,6 +267,13 @@ def import_package(module: str, what: str) -> Any:
         return importlib.import_module(module)
     except ImportError:
         raise missing_package(module, what) from None
+
+
+def import_ale() -> Any:
+    """``ale_py`` with its ``ALE/<Game>-v5`` ids registered, or a clear :class:`MissingPackage`."""
+    ale_py = import_package("ale_py", "an Atari env")
+    gym.register_envs(ale_py)
+    return ale_py
 
 
 def explain_import_error(exc: BaseException, what: str) -> str:
@@ -309,7 +397,6 @@ def given_fields(argv: Sequence[str], args_cls: type) -> set[str]:
     """The fields of ``args_cls`` whose flags appear in ``argv`` (``--no-cbd`` gives ``cbd``).
 
     Example:
-        >>> from cleanrl_cbd.common import RunArgs
         >>> sorted(given_fields(["--seed", "3", "--no-progress", "x"], RunArgs))
         ['progress', 'seed']
     """
@@ -366,7 +453,7 @@ def prepare(args: Any, given: set[str], script: str, validate: Callable[[Any], N
     if args.resume:
         defaults = checkpoint.config_of(type(args)())
         checkpoint.read_manifest(args.resume, script, checkpoint.config_of(args), defaults)
-        if os.path.exists(os.path.join(args.resume, "DONE")):
+        if runlog.is_done(args.resume):
             raise ValueError(f"--resume {args.resume!r} has finished (DONE): nothing to resume")
     return args
 

@@ -24,6 +24,21 @@ from typing import Any
 import numpy as np
 import torch
 
+MODEL_FILE = "model.pt"
+BELIEFS_FILE = "beliefs.npz"
+
+
+def save_model(run_dir: str, model: dict[str, Any], store: Any = None) -> str:
+    """Write ``model.pt`` (state dicts and a ``meta`` dict of plain data) and, with a belief
+    store, ``beliefs.npz`` (every executed pair credited first); returns the path of
+    ``model.pt``."""
+    path = os.path.join(run_dir, MODEL_FILE)
+    torch.save(dict(model), path)
+    if store is not None:
+        store.save(os.path.join(run_dir, BELIEFS_FILE))
+    print(f"model saved to {path}")
+    return path
+
 
 def load_model_file(path: str, required: Iterable[str], script: str) -> dict[str, Any]:
     """Read a ``model.pt`` of ``script`` (tensors and plain data only: no pickle).
@@ -91,7 +106,7 @@ def beliefs_beside(model_path: str, envs: Any) -> Any:
     up, so it changes nothing in it."""
     from cbd_wrappers.store import BeliefStore
 
-    path = os.path.join(os.path.dirname(os.path.abspath(model_path)), "beliefs.npz")
+    path = os.path.join(os.path.dirname(os.path.abspath(model_path)), BELIEFS_FILE)
     if not os.path.isfile(path):
         return None
     return BeliefStore.load(path, envs.single_observation_space, envs.single_action_space)

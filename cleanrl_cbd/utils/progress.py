@@ -89,8 +89,10 @@ class Progress:
 
 def summary_line(run_dir: str, summary: Mapping[str, Any]) -> str:
     """``<run>: eval/episodic_return=<mean> SPS=<steps per second>``, the last line of a run."""
-    ret = float(summary.get("eval/episodic_return", math.nan))
-    sps = float(summary.get("charts/SPS", math.nan))
+    ret = summary.get("eval/episodic_return")
+    ret = math.nan if ret is None else float(ret)
+    sps = summary.get("charts/SPS")
+    sps = math.nan if sps is None else float(sps)
     sps_text = str(int(sps)) if math.isfinite(sps) else "nan"
     name = os.path.basename(os.path.normpath(run_dir))
     return f"{name}: eval/episodic_return={ret:.2f} SPS={sps_text}"

@@ -34,10 +34,14 @@ from __future__ import annotations
 import json
 import math
 import os
+import time
 from collections.abc import Mapping
+from dataclasses import asdict, is_dataclass
 from typing import TYPE_CHECKING, Any, TypedDict
 
 import numpy as np
+
+from cleanrl_cbd.utils.progress import summary_line
 
 if TYPE_CHECKING:
     import torch
@@ -250,3 +254,75 @@ def read_done(run_dir: str | os.PathLike[str]) -> Done | None:
         EVAL_KEY: _finite_or_none(saved.get(EVAL_KEY)),
         SPS_KEY: _finite_or_none(saved.get(SPS_KEY)),
     }
+
+
+# ---------------------------------------------------------------- a script's run folder
+
+
+def default_run_name(env_id: str, variant: str, seed: int) -> str:
+    """``<env>__<variant>__<seed>__<unix time>``, the folder name when ``--run-name`` is not given
+    (a ``/`` in the id becomes ``-``).
+
+    Example:
+        >>> default_run_name("ALE/Breakout-v5", "cbdppo", 1).rsplit("__", 1)[0]
+        'ALE-Breakout-v5__cbdppo__1'
+    """
+    return f"{env_id.replace('/', '-')}__{variant}__{seed}__{int(time.time())}"
+
+
+def start_run(
+    args: Any, default_name: str, extra_config: Mapping[str, Any] | None = None
+) -> tuple[str, MetricLogger]:
+    """Create ``<output_dir>/<run_name>`` with its ``config.json`` (the flags, the versions and
+    ``extra_config``), start wandb with ``--track``; returns (run folder, metric logger).
+
+    With ``--resume`` the folder is the run's own, its ``config.json`` stays as it was written and
+    ``metrics.jsonl`` is cut back to the checkpoint's position.
+    """
+    config = asdict(args) if is_dataclass(args) else dict(vars(args))
+    if getattr(args, "resume", None):
+        from cleanrl_cbd.utils import checkpoint
+
+        run_dir = args.resume
+        manifest = checkpoint.read_manifest(run_dir, None)
+        offset = manifest["metrics_offset"]
+        return run_dir, MetricLogger(run_dir, None, int(manifest["step"]), offset)
+    import gymnasium
+    import torch
+
+    run_name = args.run_name or default_name
+    run_dir = os.path.join(args.output_dir, run_name)
+    try:
+        os.makedirs(run_dir, exist_ok=True)
+    except OSError as exc:
+        raise ValueError(f"cannot create the run folder {run_dir!r}: {exc.strerror}") from None
+    versions = {"torch": torch.__version__, "gymnasium": gymnasium.__version__}
+    write_config(run_dir, {**config, "run_name": run_name, **versions, **dict(extra_config or {})})
+    if args.track:
+        try:
+            import wandb
+        except ImportError as exc:
+            raise ImportError('--track needs wandb: pip install "cbd-rl[wandb]"') from exc
+        wandb.init(
+            project=args.wandb_project_name,
+            entity=args.wandb_entity,
+            sync_tensorboard=True,
+            config=config,
+            name=run_name,
+            save_code=True,
+        )
+    return run_dir, MetricLogger(run_dir, config)
+
+
+def finish_run(
+    run_dir: str, global_step: int, eval_return: float | None, sps: float, track: bool = False
+) -> Done:
+    """Write ``DONE`` (the benchmark runner counts a run as finished only then), print the run's
+    summary line and end wandb's run; returns the ``DONE`` summary."""
+    summary = write_done(run_dir, global_step, eval_return, sps)
+    print(summary_line(run_dir, summary), flush=True)
+    if track:
+        import wandb
+
+        wandb.finish()
+    return summary

@@ -13,7 +13,7 @@ import pytest
 import torch
 
 from cbd_wrappers import BeliefStore, PixelFeaturizer
-from cleanrl_cbd import cbd_dqn, common
+from cleanrl_cbd import cbd_dqn
 
 IMAGE_ENV = "CbdTestImage-v0"
 
@@ -124,22 +124,22 @@ class Captured:
     "env_kwargs", [{}, {"channels": 1}, {"channels": 0}], ids=["rgb", "hw1", "hw"]
 )
 def test_images_become_grayscale_84x84_frame_stacks(env_kwargs: dict[str, Any]) -> None:
-    env = common.env_thunk(IMAGE_ENV, 0, 0, env_kwargs)()
+    env = cbd_dqn.make_env(IMAGE_ENV, 0, 0, env_kwargs)()
     assert env.observation_space == gym.spaces.Box(0, 255, (4, 84, 84), np.uint8)
     obs, _ = env.reset(seed=0)
     assert obs.shape == (4, 84, 84) and obs.dtype == np.uint8 and obs.max() == 255
     env.close()
-    two = common.env_thunk(IMAGE_ENV, 0, 0, env_kwargs, frame_stack=2)()
+    two = cbd_dqn.make_env(IMAGE_ENV, 0, 0, env_kwargs, frame_stack=2)()
     assert two.observation_space.shape == (2, 84, 84)
 
 
 def test_unsupported_image_layout_is_a_clear_error() -> None:
     with pytest.raises(TypeError, match=r"\(H, W, 3\)"):
-        common.env_thunk(IMAGE_ENV, 0, 0, {"channels": 4})()
+        cbd_dqn.make_env(IMAGE_ENV, 0, 0, {"channels": 4})()
 
 
 def test_vector_observations_are_not_preprocessed() -> None:
-    env = common.env_thunk("CartPole-v1", 0, 0)()
+    env = cbd_dqn.make_env("CartPole-v1", 0, 0)()
     assert env.observation_space.shape == (4,)
     assert not cbd_dqn.QNetwork(env.observation_space, 2).pixels
 

@@ -20,8 +20,8 @@ import numpy as np
 import pytest
 import torch
 
-from cleanrl_cbd import checkpoint
-from cleanrl_cbd.checkpoint import Checkpointer, CheckpointError, read_manifest
+from cleanrl_cbd.utils import checkpoint
+from cleanrl_cbd.utils.checkpoint import Checkpointer, CheckpointError, read_manifest
 
 ROOT = Path(__file__).resolve().parents[2]
 TIME_KEYS = ("SPS", "perf/", "time")
@@ -238,10 +238,10 @@ def test_nothing_is_pickled(tmp_path: Path) -> None:
 def test_cartpole_env_state_restores_exactly() -> None:
     import gymnasium as gym
 
-    from cleanrl_cbd.common import build_vector_env, env_thunk
+    from cleanrl_cbd.cbd_dqn import make_vector_env
 
     def make() -> Any:
-        envs = build_vector_env([env_thunk("CartPole-v1", 0, i) for i in range(2)], "CartPole-v1")
+        envs = make_vector_env("CartPole-v1", 2, 0, {}, frame_stack=4)
         return gym.wrappers.vector.RecordEpisodeStatistics(envs)
 
     a, b = make(), make()

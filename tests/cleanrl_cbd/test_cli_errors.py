@@ -19,7 +19,7 @@ import pytest
 import torch
 
 from cleanrl_cbd import cbd_dqn, cbd_ppo_atari, cbd_sac_continuous
-from cleanrl_cbd.checkpoint import Checkpointer
+from cleanrl_cbd.utils.checkpoint import Checkpointer
 
 ROOT = Path(__file__).resolve().parents[2]
 SCRIPTS = {

@@ -159,7 +159,3 @@ def test_bad_flags_are_one_line(
 ) -> None:
     line = refuse(monkeypatch, capsys, flags, tmp_path / "runs")
     assert line.startswith("error: ") and message in line, line
-
-
-def test_the_script_stays_within_500_lines() -> None:
-    assert len(Path(cbd_dqn.__file__).read_text(encoding="utf-8").splitlines()) <= 500

@@ -16,8 +16,8 @@ import torch
 import tyro
 
 from cleanrl_cbd import cbd_dqn, cbd_ppo_atari, cbd_sac_continuous
-from cleanrl_cbd.checkpoint import Checkpointer, config_of
 from cleanrl_cbd.utils import cli
+from cleanrl_cbd.utils.checkpoint import Checkpointer, config_of
 
 MODULES = {
     "cbd_dqn": cbd_dqn,
@@ -25,15 +25,16 @@ MODULES = {
     "cbd_ppo_atari": cbd_ppo_atari,
 }
 SHARED = ("n_categories", "cbd_warmup", "cbd_refit_every", "cbd_decay", "cbd_ablation")
+SHARED += ("cbd_flush_every",)
 SHARED += ("env_kwargs", "eval_only", "load_model", "log_progress_every", "resume")
 # Every store default, as it was before the flags were renamed: no number may change.
 DEFAULTS = {
     "cbd_dqn": dict(n_categories=16, cbd_warmup=1_000, cbd_refit_every=10_000, cbd_decay=1.0)
-    | dict(cbd_alpha0=1.0, cbd_ablation="none"),
+    | dict(cbd_alpha0=1.0, cbd_ablation="none", cbd_flush_every=256),
     "cbd_sac_continuous": dict(n_categories=16, cbd_warmup=1_000, cbd_refit_every=10_000)
     | dict(cbd_decay=0.9999, cbd_var_floor=1e-2, cbd_prior_var=1.0, cbd_flush_every=256),
     "cbd_ppo_atari": dict(n_categories=16, cbd_warmup=4_096, cbd_refit_every=50_000)
-    | dict(cbd_decay=1.0, cbd_alpha0=1.0, cbd_ablation="none"),
+    | dict(cbd_decay=1.0, cbd_alpha0=1.0, cbd_ablation="none", cbd_flush_every=1),
 }
 # A light env per script, so that the checks make its env quickly.
 LIGHT = {"cbd_dqn": "CartPole-v1", "cbd_sac_continuous": "InvertedPendulum-v5"}
@@ -258,4 +259,4 @@ def test_ppo_eval_only_replays_the_final_evaluation(
     cbd_ppo_atari.run_cli()
     assert f"evaluating {model} on ALE/Breakout-v5 from the model file" in capsys.readouterr().out
     (report,) = (tmp_path / "ev").glob("*/eval.json")
-    assert json.loads(report.read_text())["eval/episodic_return"] == result["eval"][-1][1]
+    assert json.loads(report.read_text())["eval/episodic_return"] == result["eval/episodic_return"]

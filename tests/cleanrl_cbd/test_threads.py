@@ -71,7 +71,7 @@ def test_thread_limit_is_configurable_on_the_store():
 def test_one_thread_acts_on_one_thread_and_restores_the_count() -> None:
     import torch
 
-    from cleanrl_cbd.common import OneThread
+    from cleanrl_cbd.utils.perf import OneThread
 
     saved = torch.get_num_threads()
     try:
@@ -95,7 +95,7 @@ def test_a_one_row_forward_gives_the_same_numbers_on_one_thread_as_on_two() -> N
     import torch
     import torch.nn as nn
 
-    from cleanrl_cbd.common import OneThread
+    from cleanrl_cbd.utils.perf import OneThread
 
     torch.manual_seed(0)
     net = nn.Sequential(nn.Linear(4, 256), nn.ReLU(), nn.Linear(256, 256), nn.ReLU())

@@ -2,26 +2,29 @@
 
 A script says what its state is, a dict of live objects and plain values::
 
-    live = {"q_network": q_network, "optimizer": optimizer, "rb": rb, "rng": rng}
+    live = {"q_network": q_network, "optimizer": optimizer, "rb": rb, "rng": rng, "pairs": pairs}
     ckpt = Checkpointer(run_dir, args, "cbd_dqn", logger)
     if args.resume:
         values = ckpt.resume(live, envs, store)      # loads the live objects in place
     ...
-    ckpt.maybe_save(global_step, {**live, "global_step": global_step}, envs, store)
+    if ckpt.due(global_step):
+        ckpt.save(global_step, {**live, "global_step": global_step}, envs, store)
 
 * Live objects are loaded in place: ``nn.Module`` and optimizers (``torch.save`` of plain state
   dicts, read back with ``torch.load(weights_only=True)``), tensors (SAC's log α), numpy
-  ``Generator``s, and anything with numpy ``state_dict()`` / ``load_state_dict()`` (the replay
-  buffers, only their filled part). Plain values (ints, floats, lists, arrays) are returned.
+  generators, and anything with numpy ``state_dict()`` / ``load_state_dict()`` (the replay
+  buffers, only their filled part). The executed pairs waiting to be credited to the store
+  (``cbd_wrappers.pair_rows.PairRows``) are saved too. Plain values (ints, floats, lists,
+  arrays) are returned.
 * Every RNG is saved besides: Python's ``random``, numpy's global RNG, torch's CPU (and CUDA) RNG,
   each env's ``np_random`` and its spaces' RNGs.
 * The envs: a ``SyncVectorEnv`` of classic-control, toy-text or MuJoCo envs (behind
   ``TimeLimit`` / ``OrderEnforcing`` / ``PassiveEnvChecker``) is captured whole (the physics
   state, ``_elapsed_steps``, the vector env's autoreset flags, ``RecordEpisodeStatistics``'
-  running returns, the belief wrapper's pending pairs and generator), so a resumed run is
-  bit-identical. Other envs (ALE, Box2D, MetaDrive) cannot be captured: on resume the episodes
-  in progress end as truncated and restart with seeds derived from the run's seed and step,
-  which is printed and logged as a ``checkpoint/restarted_episodes`` record.
+  running returns), so a resumed run is bit-identical. Other envs (ALE, Box2D, MetaDrive) cannot
+  be captured: on resume the episodes in progress end as truncated and restart with seeds
+  derived from the run's seed and step, which is printed and logged as a
+  ``checkpoint/restarted_episodes`` record.
 * The :class:`~cbd_wrappers.store.BeliefStore` is saved in its own npz format.
 * The position of ``metrics.jsonl`` (its byte offset) is saved; on resume the file is truncated
   back to it and TensorBoard gets ``purge_step``.
@@ -30,18 +33,19 @@ Format (version :data:`VERSION`): ``<run>/checkpoints/step-<N>/`` holds ``tensor
 ``arrays.npz``, ``state.json`` and ``beliefs.npz``; ``<run>/checkpoint.json`` is the manifest
 (format, version, script, step, config, the folder and the SHA-256 of each file). Each file is
 written under a temporary name, fsynced and renamed, and the manifest is replaced last, so a kill
-at any moment leaves the previous checkpoint readable. Nothing is pickled. Version 2: cbd_dqn's
-optimizer holds one flat parameter (``cleanrl_cbd/flat_params.py``), so a version-1 optimizer
-state would not fit; version 1 is refused by name before anything is touched.
+at any moment leaves the previous checkpoint readable. Nothing is pickled. Version 3: the scripts
+hold the store's waiting pairs themselves (no belief wrapper in the env chain), so a version-2
+checkpoint would resume without them; older versions are refused by name before anything is
+touched.
 
 Example:
     >>> import tempfile, torch
     >>> with tempfile.TemporaryDirectory() as d:
     ...     net = torch.nn.Linear(2, 1)
     ...     ckpt = Checkpointer(d, {"seed": 1}, "demo", every=10)
-    ...     ckpt.maybe_save(10, {"net": net, "step": 10})
+    ...     ckpt.due(10), os.path.basename(ckpt.save(10, {"net": net, "step": 10}))
     ...     read_manifest(d, "demo")["step"]
-    True
+    (True, 'step-000000000010')
     10
 """
 
@@ -66,7 +70,7 @@ import torch
 from cleanrl_cbd.utils.renamed import rename_config
 
 FORMAT = "cbd-rl-checkpoint"
-VERSION = 2
+VERSION = 3
 MANIFEST = "checkpoint.json"
 FOLDER = "checkpoints"
 FILES = ("tensors.pt", "arrays.npz", "state.json")
@@ -330,18 +334,19 @@ def env_exact(envs: Any) -> bool:
 
 
 def capture_envs(envs: Any, packer: _Packer) -> dict[str, Any]:
-    """The vector wrappers' state (belief wrapper, episode statistics) and, where
-    :func:`env_exact`, every sub-env's state."""
+    """The vector wrappers' state (episode statistics; a layer's own ``state_dict`` where it
+    has one, such as a belief wrapper's) and, where :func:`env_exact`, every sub-env's state."""
     state: dict[str, Any] = {"exact": env_exact(envs), "vector": [], "envs": []}
     for i, layer in enumerate(_vector_chain(envs)):
+        if hasattr(layer, "state_dict") and hasattr(layer, "load_state_dict"):
+            public = packer.pack(layer.state_dict(), f"env.v{i}")
+            state["vector"].append({"type": type(layer).__name__, "state": public})
+            continue
         if state["exact"] or isinstance(layer, gym.vector.VectorWrapper):
             attrs = _capture_attrs(layer, f"env.v{i}", packer)
         else:  # the base vector env of envs that restart: only its spaces' generators
             attrs = _capture_attrs(layer, "", _Packer())
             attrs = {k: v for k, v in attrs.items() if isinstance(v, dict) and "__space_rng__" in v}
-        rows = getattr(layer, "_rows", None)
-        if rows is not None:  # the belief wrapper's pairs waiting to be credited
-            attrs["__rows__"] = _capture_attrs(rows, f"env.v{i}.rows", packer)
         state["vector"].append({"type": type(layer).__name__, "attrs": attrs})
     if state["exact"]:
         base = _vector_chain(envs)[-1]
@@ -373,11 +378,10 @@ def restore_envs(envs: Any, state: Mapping[str, Any], arrays: Mapping[str, np.nd
         raise CheckpointError("the checkpoint's env wrappers differ from this run's")
     exact = bool(state["exact"]) and env_exact(envs)
     for layer, entry in zip(layers, saved, strict=True):
-        attrs = dict(entry["attrs"])
-        rows = attrs.pop("__rows__", None)
-        if rows is not None:
-            _restore_attrs(layer._rows, rows, arrays)
-        _restore_attrs(layer, attrs, arrays)
+        if "state" in entry:
+            layer.load_state_dict(_unpack(entry["state"], arrays, {}))
+        else:
+            _restore_attrs(layer, entry["attrs"], arrays)
     if exact:
         for env, env_state in zip(layers[-1].envs, state["envs"], strict=True):
             chain = _env_chain(env)
@@ -405,20 +409,17 @@ def derived_seed(seed: int, step: int) -> int:
 
 def _save_store(store: Any, path: str) -> None:
     buffer = io.BytesIO()
-    # The wrappers' waiting pairs are saved with the wrappers; crediting them here would change
-    # the run and count them twice on resume.
+    # The waiting pairs are saved with the live state; crediting them here would change the
+    # run and count them twice on resume.
     store.save(buffer, flush=False)
     atomic_write(path, lambda fh: fh.write(buffer.getvalue()))
 
 
 def _load_store(store: Any, path: str) -> None:
-    """Load the saved store into the live one (the wrapper and the script hold it)."""
-    from cbd_wrappers.store import BeliefStore
-
-    loaded = BeliefStore.load(path, store.observation_space, store.action_space)
-    store.ccf, store.belief, store.frozen = loaded.ccf, loaded.belief, loaded.frozen
-    store._shuffle_rng = loaded._shuffle_rng
-    store._torch_cache.clear()
+    """Load the saved store into the live one, in place (the script and its waiting pairs hold
+    it; it keeps its own thread limit)."""
+    saved = type(store).load(path, store.observation_space, store.action_space)
+    store.load_state_dict(saved.state_dict())
 
 
 # ---------------------------------------------------------------- manifest
@@ -455,7 +456,8 @@ def read_manifest(
     try:
         with open(path, encoding="utf-8") as fh:
             manifest = json.load(fh)
-        fmt, version = manifest["format"], manifest["version"]
+        fmt = manifest["format"]
+        version = manifest["version"]
     except (OSError, ValueError, KeyError, TypeError) as exc:
         raise CheckpointError(f"--resume {run_dir!r}: corrupt {MANIFEST} ({exc})") from None
     if fmt != FORMAT:
@@ -542,15 +544,6 @@ class Checkpointer:
         if self.next_step is None or step < self.next_step:
             return False
         return self.total is None or step < int(self.total)
-
-    def maybe_save(
-        self, step: int, state: Mapping[str, Any], envs: Any = None, store: Any = None
-    ) -> bool:
-        """:meth:`save` when ``step`` has reached the next multiple of ``every``."""
-        if not self.due(step):
-            return False
-        self.save(step, state, envs, store)
-        return True
 
     def save(self, step: int, state: Mapping[str, Any], envs: Any = None, store: Any = None) -> str:
         """Write the checkpoint of ``step``; returns its folder. Changes nothing in the run."""
