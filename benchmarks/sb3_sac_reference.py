@@ -29,7 +29,7 @@ from torch.utils.tensorboard import SummaryWriter
 if __package__ in (None, ""):
     # The harness runs this file by path, and `benchmarks` is not an installed package.
     sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
-from benchmarks.sb3_train import MetricsCallback, make_env, save_model_files  # noqa: E402
+from benchmarks.sb3_logging import MetricsCallback, make_env, save_model_files  # noqa: E402
 
 
 @dataclass
@@ -85,7 +85,7 @@ def main(args: Args) -> dict[str, Any]:
         verbose=0,
     )
     writer = SummaryWriter(run_dir)
-    callback = MetricsCallback(args, run_dir, writer, eval_env)  # type: ignore[arg-type]
+    callback = MetricsCallback(args, run_dir, writer, eval_env)
     model.learn(args.total_timesteps, callback=callback, progress_bar=sys.stdout.isatty())
     final = callback.evaluate(final=True)
     sps = callback.sps()

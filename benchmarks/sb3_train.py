@@ -24,20 +24,19 @@ import time
 from dataclasses import asdict, dataclass
 from typing import Any, Literal
 
-import gymnasium as gym
-import numpy as np
 import torch
 import tyro
 from stable_baselines3 import DQN, PPO
-from stable_baselines3.common.base_class import BaseAlgorithm
-from stable_baselines3.common.callbacks import BaseCallback
-from stable_baselines3.common.env_util import make_vec_env
-from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.logger import configure
-from stable_baselines3.common.vec_env import VecEnv, VecNormalize, sync_envs_normalization
+from stable_baselines3.common.vec_env import VecEnv, VecNormalize
 from torch.utils.tensorboard import SummaryWriter
 
 from cbd_wrappers.sb3 import CBDDQN
+
+if __package__ in (None, ""):
+    # The harness runs this file by path, and `benchmarks` is not an installed package.
+    sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+from benchmarks.sb3_logging import MetricsCallback, make_env, save_model_files  # noqa: E402
 
 
 @dataclass
@@ -150,84 +149,6 @@ class Args:
     """observations between k-means refits"""
 
 
-def make_env(env_id: str, seed: int, n_envs: int, video_dir: str | None = None) -> VecEnv:
-    """Monitor-wrapped vector env (SB3's `make_vec_env`), seeded."""
-    if video_dir is None:
-        return make_vec_env(env_id, n_envs=n_envs, seed=seed)
-    return make_vec_env(
-        env_id,
-        n_envs=n_envs,
-        seed=seed,
-        env_kwargs={"render_mode": "rgb_array"},
-        wrapper_class=gym.wrappers.RecordVideo,
-        wrapper_kwargs={"video_folder": video_dir, "episode_trigger": lambda _: True},
-    )
-
-
-class MetricsCallback(BaseCallback):
-    """Writes metrics.jsonl + TensorBoard: every finished episode, SPS and periodic evals."""
-
-    def __init__(self, args: Args, run_dir: str, writer: SummaryWriter, eval_env: VecEnv) -> None:
-        super().__init__()
-        self.args, self.writer, self.eval_env = args, writer, eval_env
-        self.metrics = open(os.path.join(run_dir, "metrics.jsonl"), "a", encoding="utf-8")
-        self.next_eval = args.eval_every if args.eval_every > 0 else None
-        self.next_sps = 1_000
-        self.eval_seconds = 0.0
-        self.last_return = float("nan")
-
-    def log(self, key: str, value: float, **extra: Any) -> None:
-        step = int(self.num_timesteps)
-        self.writer.add_scalar(key, value, step)
-        self.metrics.write(json.dumps({"step": step, key: float(value), **extra}) + "\n")
-
-    def sps(self) -> float:
-        # Evaluation time is not training time.
-        elapsed = time.perf_counter() - self.start - self.eval_seconds
-        return self.num_timesteps / max(elapsed, 1e-9)
-
-    def evaluate(self, final: bool = False) -> float:
-        t0 = time.perf_counter()
-        # The eval env normalises observations with the training statistics (a no-op without
-        # VecNormalize); its Monitor sits below and records the raw returns.
-        sync_envs_normalization(self.model.get_env(), self.eval_env)
-        returns, _ = evaluate_policy(
-            self.model,
-            self.eval_env,
-            n_eval_episodes=self.args.eval_episodes,
-            deterministic=True,
-            return_episode_rewards=True,
-        )
-        self.eval_seconds += time.perf_counter() - t0
-        value = float(np.mean(returns))
-        self.log("eval/episodic_return", value, **({"final": True} if final else {}))
-        return value
-
-    def _on_training_start(self) -> None:
-        self.start = time.perf_counter()
-
-    def _on_step(self) -> bool:
-        # Monitor puts `episode` in the info of every env whose episode ended this step.
-        for info in self.locals["infos"]:
-            episode = info.get("episode")
-            if episode is not None:
-                self.last_return = float(episode["r"])
-                self.log("charts/episodic_return", episode["r"])
-                self.log("charts/episodic_length", episode["l"])
-        if self.num_timesteps >= self.next_sps:
-            self.next_sps += 1_000
-            self.log("charts/SPS", self.sps())
-        if self.next_eval is not None and self.num_timesteps >= self.next_eval:
-            self.next_eval += self.args.eval_every
-            self.evaluate()
-        return True
-
-    def close(self) -> None:
-        self.log("charts/SPS", self.sps())
-        self.metrics.flush()
-        self.metrics.close()
-
-
 def build_ppo(args: Args, env: VecEnv, device: str) -> PPO:
     """SB3's PPO with the ``--ppo-*`` settings (separate actor and critic MLPs)."""
     arch = list(args.ppo_net_arch)
@@ -288,20 +209,6 @@ def build_model(args: Args, env: VecEnv, device: str) -> DQN | PPO:
         store_kwargs={"warmup": args.belief_warmup, "refit_every": args.refit_every},
         **dqn_kwargs,
     )
-
-
-def save_model_files(model: BaseAlgorithm, run_dir: str) -> None:
-    """SB3's ``model.zip``, the policy's state_dict as ``model.pt``, and a CBD model's beliefs."""
-    model.save(os.path.join(run_dir, "model.zip"))
-    torch.save(model.policy.state_dict(), os.path.join(run_dir, "model.pt"))
-    if isinstance(model, CBDDQN):
-        model.belief_store.save(os.path.join(run_dir, "beliefs.npz"))
-    env = model.get_env()
-    if isinstance(env, VecNormalize):  # its own save() pickles; the statistics as npz instead
-        rms = env.obs_rms
-        np.savez(
-            os.path.join(run_dir, "vecnormalize.npz"), mean=rms.mean, var=rms.var, count=rms.count
-        )
 
 
 def check_args(args: Args) -> None:

@@ -610,6 +610,18 @@ def resolve_tuned(
     return replace(run, tuned_args=config_flags(config))
 
 
+def ablation_names(suite: Suite) -> tuple[str, ...]:
+    """The variants that run the CBD variant's tuned configuration with one change.
+
+    Example:
+        >>> ablation_names(SUITES["fair-mujoco"]), ablation_names(SUITES["classic"])
+        (('CBDSAC one category',), ())
+    """
+    return tuple(
+        v.name for v in suite.variants if v.tuned_from == suite.cbd and v.name != suite.cbd
+    )
+
+
 def get_suite(name: str) -> Suite:
     try:
         return SUITES[name]

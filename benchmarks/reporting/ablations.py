@@ -20,25 +20,14 @@ Example:
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
-
 from benchmarks.core.stats import HOLM_ALPHA, MIN_RUNS_FOR_CI, format_p
-from benchmarks.suites import Suite
-
-if TYPE_CHECKING:  # significance imports this module
-    from benchmarks.reporting.significance import Comparisons
+from benchmarks.reporting.significance import Comparisons
+from benchmarks.suites import Suite, ablation_names
 
 # One ablation's entry: P(improvement) of the CBD variant over it, its CI and (n_cbd, n_ablation).
 Entry = tuple[float, tuple[float, float], tuple[int, int]]
 
 DECISIONS = ("matter", "do not matter", "no difference shown", "not shown", "too few runs")
-
-
-def ablation_names(suite: Suite) -> tuple[str, ...]:
-    """The variants that run the CBD variant's tuned configuration with one change."""
-    return tuple(
-        v.name for v in suite.variants if v.tuned_from == suite.cbd and v.name != suite.cbd
-    )
 
 
 def categories_decision(entries: dict[str, Entry], min_runs: int = MIN_RUNS_FOR_CI) -> str:

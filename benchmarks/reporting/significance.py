@@ -29,8 +29,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 from benchmarks.core.stats import HOLM_ALPHA, format_p, holm_adjust, mann_whitney_p
-from benchmarks.reporting.ablations import ablation_names
-from benchmarks.suites import Suite
+from benchmarks.suites import Suite, ablation_names
 
 SCORES = {"final": "final", "auc": "AUC"}
 GROUP_WORDS = {"baselines": "baselines", "ablations": "ablations"}

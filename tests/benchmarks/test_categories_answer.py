@@ -9,8 +9,8 @@ import pytest
 
 from benchmarks import suites
 from benchmarks.reporting import builder
-from benchmarks.reporting.ablations import ablation_names, categories_decision
-from benchmarks.suites import EnvSpec, Suite, Variant
+from benchmarks.reporting.ablations import categories_decision
+from benchmarks.suites import EnvSpec, Suite, Variant, ablation_names
 from tests.benchmarks.test_benchmarks import write_fake_run
 
 TIE = (0.5, (0.3, 0.7), (10, 10))
