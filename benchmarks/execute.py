@@ -23,9 +23,10 @@ import shutil
 import subprocess
 import sys
 import time
+from collections.abc import Callable, Mapping, Sequence
 from concurrent.futures import ThreadPoolExecutor, as_completed
 from dataclasses import dataclass
-from typing import Any
+from typing import IO, Any
 
 from benchmarks.core.paths import REPO_ROOT
 from benchmarks.core.provenance import provenance
@@ -80,10 +81,24 @@ def plan(
     return jobs
 
 
-def run_job(job: Job, cwd: str = REPO_ROOT) -> dict[str, Any]:
+def run_command(
+    command: Sequence[str], cwd: str, stdout: IO[Any], env: Mapping[str, str] | None
+) -> int:
+    """A job's script as this process's child (the local runner's way); its exit status."""
+    return subprocess.run(
+        command, cwd=cwd, stdout=stdout, stderr=subprocess.STDOUT, env=env
+    ).returncode
+
+
+Launcher = Callable[[Sequence[str], str, IO[Any], Mapping[str, str] | None], int]
+"""How a job's command is started and waited for: (command, cwd, stdout, env) -> exit status."""
+
+
+def run_job(job: Job, cwd: str = REPO_ROOT, launch: Launcher = run_command) -> dict[str, Any]:
     """Run one job to completion; return its status. A partial run with a checkpoint (its
     command had ``--checkpoint-every``) continues from it with ``--resume``; one without is
-    started again from scratch."""
+    started again from scratch. ``launch`` starts the script (the Ray backend's runs it in a
+    process group that ends with the trial)."""
     if is_done(job.run_dir):
         return {"run": job.run.rel_dir, "status": "skipped", "seconds": 0.0}
     resume = os.path.exists(os.path.join(job.run_dir, "checkpoint.json"))
@@ -102,11 +117,9 @@ def run_job(job: Job, cwd: str = REPO_ROOT) -> dict[str, Any]:
     start = time.time()
     mode = "a" if resume else "w"
     with open(os.path.join(job.run_dir, "stdout.log"), mode, encoding="utf-8") as log:
-        proc = subprocess.run(command, cwd=cwd, stdout=log, stderr=subprocess.STDOUT, env=env)
+        returncode = launch(command, cwd, log, env)
     seconds = time.time() - start
-    status = (
-        "ok" if proc.returncode == 0 and is_done(job.run_dir) else f"failed ({proc.returncode})"
-    )
+    status = "ok" if returncode == 0 and is_done(job.run_dir) else f"failed ({returncode})"
     return {"run": job.run.rel_dir, "status": status, "seconds": round(seconds, 1)}
 
 

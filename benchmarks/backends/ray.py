@@ -6,7 +6,9 @@ trainable (:func:`run_trainable`); ``python -m benchmarks.tune --backend ray`` r
 Ray Tune with Optuna as the search algorithm (:class:`ray.tune.search.optuna.OptunaSearch`, the
 same search space, sampler, seeds and SQLite study as the local tuner; :func:`tune_trainable`).
 
-A trial runs the script as a subprocess in the trial's own folder on whichever node Ray picked.
+A trial runs the script as a subprocess in the trial's own folder on whichever node Ray picked,
+in a process group that ends with the trial, even when Ray kills the worker
+(:mod:`benchmarks.backends.process_group`).
 While it runs, every new script checkpoint (``--checkpoint-every``, ``<run>/checkpoint.json``)
 is uploaded as a Tune checkpoint; at the end the whole run folder is uploaded with the final
 metrics, and the node's copy is deleted. The driver copies each trial's latest checkpoint from
@@ -48,6 +50,7 @@ from dataclasses import asdict, dataclass, replace
 from typing import Any, TypeVar
 
 from benchmarks import tuning
+from benchmarks.backends.process_group import run_in_group
 from benchmarks.core.paths import REPO_ROOT
 from benchmarks.execute import Job, is_done, run_job
 from benchmarks.run_folders import load_run
@@ -59,8 +62,19 @@ T = TypeVar("T")
 MANIFEST = "checkpoint.json"  # cleanrl_cbd.checkpoint's manifest, one per run folder
 RAY_MISSING = "--backend ray needs Ray Tune: pip install 'cbd-rl[ray]' (or use the local backend)"
 DEFAULT_STORAGE = os.path.join("benchmarks", "ray_results")
-# Never shipped to the nodes with the code: run folders, Tune storage, git's objects.
-CODE_EXCLUDES = [".git", "benchmarks/runs", "benchmarks/ray_results", "runs", "videos", "wandb"]
+# Only code goes to the nodes (beside what .gitignore leaves out): not git's objects, run
+# folders, Tune's storage, the committed results (reports and their data) or Optuna's studies.
+CODE_EXCLUDES = [
+    ".git",
+    "benchmarks/runs",
+    "benchmarks/ray_results",
+    "benchmarks/results",
+    "*.db",
+    "*.db-journal",
+    "runs",
+    "videos",
+    "wandb",
+]
 
 
 @dataclass(frozen=True)
@@ -285,7 +299,7 @@ def run_trainable(config: dict[str, Any]) -> None:
     else:
         resumed = os.path.exists(os.path.join(job.run_dir, MANIFEST))  # run_job resumes it
         os.makedirs(job.run_dir, exist_ok=True)
-        status = _watch(lambda: run_job(job, root), job.run_dir, poll_s, base)
+        status = _watch(lambda: run_job(job, root, run_in_group), job.run_dir, poll_s, base)
         status["resumed"] = resumed
     ok = status["status"] in ("ok", "skipped")
     metrics = {
@@ -342,7 +356,7 @@ def tune_trainable(config: dict[str, Any], settings: dict[str, Any], n_jobs: int
     _use_code(root)
     start = time.time()
     result = _watch(
-        lambda: run_trial(trial, n_jobs, functools.partial(run_job, cwd=root)),
+        lambda: run_trial(trial, n_jobs, functools.partial(run_job, cwd=root, launch=run_in_group)),
         folder,
         float(config.get("poll_s", 5.0)),
         {"auc": float("nan"), "number": number},
@@ -365,20 +379,29 @@ def tune_trainable(config: dict[str, Any], settings: dict[str, Any], n_jobs: int
 
 
 # ---------------------------------------------------------------------------- driver side
+def runtime_env(options: SweepOptions, excludes: tuple[str, ...] = ()) -> dict[str, Any]:
+    """The job's ``runtime_env``: the repository's code as its ``working_dir``, without
+    :data:`CODE_EXCLUDES` and ``excludes``; or, without ``ship_code``, this checkout on the
+    nodes' ``PYTHONPATH``.
+
+    Example:
+        >>> env = runtime_env(SweepOptions())
+        >>> env["working_dir"] == REPO_ROOT, "benchmarks/results" in env["excludes"]
+        (True, True)
+    """
+    if options.ship_code:
+        return {"working_dir": REPO_ROOT, "excludes": [*CODE_EXCLUDES, *excludes]}
+    return {"env_vars": {"PYTHONPATH": REPO_ROOT}}
+
+
 def connect(options: SweepOptions, excludes: tuple[str, ...] = ()) -> Any:
     """``ray.init`` with the code in the job's ``runtime_env`` (unless ``ship_code`` is off)."""
     ray = require_ray()
     if ray.is_initialized():
         return ray
-    runtime_env: dict[str, Any] = {}
-    if options.ship_code:
-        runtime_env["working_dir"] = REPO_ROOT
-        runtime_env["excludes"] = [*CODE_EXCLUDES, *excludes]
-    else:
-        runtime_env["env_vars"] = {"PYTHONPATH": REPO_ROOT}
     # One checkpoint kept per trial forces an experiment snapshot per upload; that is wanted.
     os.environ.setdefault("TUNE_WARN_EXCESSIVE_EXPERIMENT_CHECKPOINT_SYNC_THRESHOLD_S", "0")
-    kwargs: dict[str, Any] = {"runtime_env": runtime_env, "log_to_driver": False}
+    kwargs: dict[str, Any] = {"runtime_env": runtime_env(options, excludes), "log_to_driver": False}
     if options.address is None and options.num_cpus:
         kwargs["num_cpus"] = options.num_cpus
     ray.init(address=options.address, **kwargs)

@@ -231,6 +231,9 @@ def test_two_node_cluster_sweep(tmp_path: Path, node_work: Path) -> None:
             assert (runs_dir / r["run"] / "metrics.jsonl").exists()
         assert not leftover_runs(node_work)
         assert not [p for p in (head, worker) for p in p.rglob("metrics.jsonl")]
+        # Only code was shipped: no committed report or result data in the nodes' copies.
+        assert not [p for p in (head, worker) for p in p.rglob("REPORT.md")]
+        assert not [p for p in (head, worker) for p in p.rglob("curves.csv.gz")]
     finally:
         end_processes(str(head), str(worker))
 
