@@ -14,7 +14,7 @@ A script says what its state is, a dict of live objects and plain values::
   dicts, read back with ``torch.load(weights_only=True)``), tensors (SAC's log α), numpy
   generators, and anything with numpy ``state_dict()`` / ``load_state_dict()`` (the replay
   buffers, only their filled part). The executed pairs waiting to be credited to the store
-  (``cbd_wrappers.pair_rows.PairRows``) are saved too. Plain values (ints, floats, lists,
+  (``cbd_wrappers.pair_rows.PendingPairs``) are saved too. Plain values (ints, floats, lists,
   arrays) are returned.
 * Every RNG is saved besides: Python's ``random``, numpy's global RNG, torch's CPU (and CUDA) RNG,
   each env's ``np_random`` and its spaces' RNGs.

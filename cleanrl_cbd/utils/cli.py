@@ -39,7 +39,7 @@ from cleanrl_cbd.utils import checkpoint, models, runlog
 from cleanrl_cbd.utils.renamed import NOT_HERE, as_flag, old_flags, rename_config
 
 if TYPE_CHECKING:
-    from cbd_wrappers.pair_rows import PairRows
+    from cbd_wrappers.pair_rows import PendingPairs
     from cbd_wrappers.store import BeliefStore
 
 # The largest --seed: derived seeds (eval envs at seed + 100_000, env i at seed + i) must stay
@@ -215,7 +215,7 @@ def store_settings(args: Any) -> dict[str, Any]:
 
 def make_store(
     args: Any, envs: gym.vector.VectorEnv, seed: int | None = None, **kwargs: Any
-) -> tuple[BeliefStore, PairRows]:
+) -> tuple[BeliefStore, PendingPairs]:
     """The run's belief store, from the spaces of ``envs`` and the store flags (seeded with
     ``seed``, by default ``--seed``; ``kwargs`` such as ``featurizer`` go to the store), and the
     executed pairs that wait to be credited to it, ``--cbd-flush-every`` at a time.
@@ -223,13 +223,13 @@ def make_store(
     A script categorises each observation once, ``z, k = store.encode(obs)``, acts, and hands the
     pair to ``pairs``: ``pairs.observe(z, k)`` before the env steps, ``pairs.act(actions)`` after.
     """
-    from cbd_wrappers.pair_rows import PairRows
+    from cbd_wrappers.pair_rows import PendingPairs
     from cbd_wrappers.store import BeliefStore
 
     spaces = (envs.single_observation_space, envs.single_action_space)
     seed = args.seed if seed is None else seed
     store = BeliefStore(*spaces, seed=seed, **store_settings(args), **kwargs)
-    return store, PairRows(store, args.cbd_flush_every, width=envs.num_envs)
+    return store, PendingPairs(store, args.cbd_flush_every, width=envs.num_envs)
 
 
 def check_store_flags(args: Any) -> None:

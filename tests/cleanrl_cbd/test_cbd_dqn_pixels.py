@@ -109,15 +109,15 @@ class Captured:
                 self.allocated = (self.obs, self.next_obs, self.obs.nbytes + self.next_obs.nbytes)
                 captured.buffers.append(self)
 
-        wrapper_cls = cbd_dqn.CBDBeliefVectorWrapper
+        make_store = cbd_dqn.cli.make_store
 
-        def wrapper(*args: Any, **kwargs: Any) -> Any:
-            wrapped = wrapper_cls(*args, **kwargs)
-            captured.stores.append(wrapped.store)
-            return wrapped
+        def recorded(*args: Any, **kwargs: Any) -> Any:
+            store, pairs = make_store(*args, **kwargs)
+            captured.stores.append(store)
+            return store, pairs
 
         monkeypatch.setattr(cbd_dqn, "ReplayBuffer", Buffer)
-        monkeypatch.setattr(cbd_dqn, "CBDBeliefVectorWrapper", wrapper)
+        monkeypatch.setattr(cbd_dqn.cli, "make_store", recorded)
 
 
 @pytest.mark.parametrize(
@@ -267,7 +267,7 @@ def test_env_kwargs_survive_the_command_line() -> None:
     import tyro
 
     args = tyro.cli(cbd_dqn.Args, args=["--env-kwargs", '{"continuous": false}'])
-    assert cbd_dqn.parse_env_kwargs(args.env_kwargs) == {"continuous": False}
+    assert cbd_dqn.cli.parse_env_kwargs(args.env_kwargs) == {"continuous": False}
 
 
 def test_carracing_discrete_tiny_run(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:

@@ -282,3 +282,28 @@ def test_benchmark_runner_resumes_a_partial_run_from_its_checkpoint(tmp_path: Pa
     assert run_job(job)["status"] == "ok"
     assert "--resume'" not in (fresh / "DONE").read_text()
     assert not (fresh / "metrics.jsonl").exists()  # no checkpoint: started again from scratch
+
+
+def test_a_resumed_store_keeps_its_thread_limit(tmp_path: Path) -> None:
+    """The store is loaded in place through its public state_dict: after a resume, setting
+    ``store.threads`` still reaches its categoriser and k-means (one ThreadLimit, not two)."""
+    import gymnasium as gym
+
+    from cbd_wrappers import BeliefStore
+
+    env = gym.make("CartPole-v1")
+
+    def store() -> BeliefStore:
+        return BeliefStore(env.observation_space, env.action_space, n_categories=2, warmup=8)
+
+    trained = store()
+    trained.observe(np.random.default_rng(0).normal(size=(16, 4)), np.zeros(16, np.int64))
+    Checkpointer(str(tmp_path), {"seed": 1}, "demo", every=10).save(10, {"n": 1}, store=trained)
+    resumed = store()
+    Checkpointer(str(tmp_path), {"seed": 1}, "demo").resume({}, store=resumed)
+    assert resumed.n_observed == 16 and resumed.fitted
+    assert resumed.prior_of(1).tolist() == trained.prior_of(1).tolist()
+    for n in (1, None):
+        resumed.threads = n
+        assert resumed.ccf.threads.n_threads == n
+        assert resumed.ccf.kmeans.threads.n_threads == n
