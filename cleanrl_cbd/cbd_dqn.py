@@ -54,7 +54,7 @@ from cleanrl_cbd.utils.buffers import DiscreteReplayBuffer as ReplayBuffer
 from cleanrl_cbd.utils.checkpoint import Checkpointer
 from cleanrl_cbd.utils.checks import check_dqn_flags as check_args  # noqa: F401 (tests use it)
 from cleanrl_cbd.utils.checks import validate_dqn as validate
-from cleanrl_cbd.utils.cli import AblationArgs, RunArgs
+from cleanrl_cbd.utils.cli import AblationArgs, RunArgs, parse_env_kwargs
 from cleanrl_cbd.utils.episodes import EpisodeLog, first_episode_returns
 from cleanrl_cbd.utils.perf import OneThread
 from cleanrl_cbd.utils.progress import Progress
@@ -361,7 +361,7 @@ def eval_only(args: Args) -> runlog.RunResult:
     model, meta = models.read_for_eval(args, ["q_network"], "cbd_dqn")
     device = torch.device("cuda" if torch.cuda.is_available() and args.cuda else "cpu")
     eval_seed = args.seed + 100_000
-    kwargs = cli.parse_env_kwargs(args.env_kwargs) or meta.get("env_kwargs", {})
+    kwargs = parse_env_kwargs(args.env_kwargs) or meta.get("env_kwargs", {})
     frame_stack = int(meta.get("frame_stack", 4))
     envs = make_vector_env(
         args.env_id, args.eval_episodes, eval_seed, kwargs, frame_stack, args.vector_env
@@ -401,7 +401,7 @@ def main(args: Args) -> runlog.RunResult:
     # ε, exploratory actions and replay indices: one generator, identically with and without CBD
     rng = np.random.default_rng(args.seed)
     eval_seed = args.seed + 100_000
-    env_kwargs = cli.parse_env_kwargs(args.env_kwargs)
+    env_kwargs = parse_env_kwargs(args.env_kwargs)
 
     # env setup
     video_dir = os.path.join(run_dir, "videos") if args.capture_video else None
@@ -428,8 +428,8 @@ def main(args: Args) -> runlog.RunResult:
     pairs = None
     if args.cbd:
         featurizer = "pixels" if pixels else "auto"
-        # The store's own seed (its k-means initialisation) is 0 whatever --seed is, as it has
-        # always been in this script, so that published runs reproduce.
+        # The store's own seed (its k-means initialisation) is 0 whatever --seed is: the
+        # published cbd_dqn runs were made so, and reproduce with it.
         store, pairs = cli.make_store(args, envs, seed=0, featurizer=featurizer)
     beta_schedule = make_schedule(
         args.beta_schedule,

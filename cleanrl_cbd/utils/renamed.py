@@ -30,11 +30,17 @@ RENAMED: dict[str, dict[str, str]] = {
 
 # Flags of one script that another script has, with what applies instead (a clear error, not
 # tyro's "unrecognized option").
+_FREQUENCIES = (
+    "its beliefs are action frequencies over discrete actions, with no variance: --cbd-alpha0 "
+    "(their Dirichlet pseudo-count) sets their prior"
+)
 NOT_HERE: dict[str, dict[str, str]] = {
     "cbd_sac_continuous": {
         "--cbd-alpha0": "its beliefs are Gaussians over continuous actions, with no Dirichlet "
         "pseudo-count: --cbd-prior-var and --cbd-var-floor set their prior",
     },
+    "cbd_dqn": {"--cbd-prior-var": _FREQUENCIES, "--cbd-var-floor": _FREQUENCIES},
+    "cbd_ppo_atari": {"--cbd-prior-var": _FREQUENCIES, "--cbd-var-floor": _FREQUENCIES},
 }
 
 

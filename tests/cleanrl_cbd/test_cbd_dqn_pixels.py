@@ -267,7 +267,7 @@ def test_env_kwargs_survive_the_command_line() -> None:
     import tyro
 
     args = tyro.cli(cbd_dqn.Args, args=["--env-kwargs", '{"continuous": false}'])
-    assert cbd_dqn.cli.parse_env_kwargs(args.env_kwargs) == {"continuous": False}
+    assert cbd_dqn.parse_env_kwargs(args.env_kwargs) == {"continuous": False}
 
 
 def test_carracing_discrete_tiny_run(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
