@@ -11,9 +11,9 @@ torch.set_num_threads(1)
 
 @pytest.fixture(autouse=True)
 def keep_denormals() -> None:
-    """Each test starts with torch's default arithmetic: the scripts' ``seed_everything`` turns
-    denormal flushing on for the whole process, and library tests must not depend on the order
-    in which they run after a script's."""
+    """Each test starts with torch's default arithmetic: the scripts turn denormal flushing on
+    for the whole process (``torch.set_flush_denormal(True)`` in their seeding), and library
+    tests must not depend on the order in which they run after a script's."""
     torch.set_flush_denormal(False)
 
 

@@ -1,5 +1,5 @@
 """A one-row forward of cbd_dqn's default Q-network (4-256-256-2, acting on CartPole), timed
-between CartPole steps: on torch's default threads ("plain") and inside ``common.OneThread``
+between CartPole steps: on torch's default threads ("plain") and inside ``cleanrl_cbd.utils.perf.OneThread``
 ("one thread"). A 64-row forward on all threads every 4th step stands for the training work in
 between. Then the cost of entering and leaving ``OneThread``, and whether one thread gives the
 same numbers as two. See acting-one-thread.md.
@@ -16,7 +16,7 @@ import gymnasium as gym
 import torch
 import torch.nn as nn
 
-from cleanrl_cbd.common import OneThread
+from cleanrl_cbd.utils.perf import OneThread
 
 
 def timed_forwards(net: nn.Module, env: gym.Env, one_thread: bool, n: int = 4_000) -> float:
