@@ -30,7 +30,9 @@ from typing import IO, Any
 
 from benchmarks.core.paths import REPO_ROOT
 from benchmarks.core.provenance import provenance
+from benchmarks.run_folders import CHECKPOINT_MANIFEST, COMMAND_FILE, LOG_FILE
 from benchmarks.suites import TUNED_DIR, Run, get_suite, resolve_tuned
+from cleanrl_cbd.utils.runlog import PROVENANCE_FILE, is_done
 
 
 @dataclass(frozen=True)
@@ -40,11 +42,6 @@ class Job:
     run: Run
     run_dir: str
     command: tuple[str, ...]
-
-
-def is_done(run_dir: str) -> bool:
-    """A run is finished when its script wrote the ``DONE`` marker (after the final eval)."""
-    return os.path.exists(os.path.join(run_dir, "DONE"))
 
 
 def plan(
@@ -101,22 +98,22 @@ def run_job(job: Job, cwd: str = REPO_ROOT, launch: Launcher = run_command) -> d
     process group that ends with the trial)."""
     if is_done(job.run_dir):
         return {"run": job.run.rel_dir, "status": "skipped", "seconds": 0.0}
-    resume = os.path.exists(os.path.join(job.run_dir, "checkpoint.json"))
+    resume = os.path.exists(os.path.join(job.run_dir, CHECKPOINT_MANIFEST))
     if os.path.exists(job.run_dir) and not resume:
         shutil.rmtree(job.run_dir)  # a partial run: its metrics would be appended to
     os.makedirs(job.run_dir, exist_ok=True)
     command = [*job.command, "--resume", job.run_dir] if resume else list(job.command)
-    with open(os.path.join(job.run_dir, "command.json"), "w", encoding="utf-8") as fh:
+    with open(os.path.join(job.run_dir, COMMAND_FILE), "w", encoding="utf-8") as fh:
         json.dump({"command": command, "cwd": cwd}, fh)
     # A resumed run keeps the provenance of its start beside that of each continuation.
-    name = "provenance.json" if not resume else f"provenance-resume-{int(time.time())}.json"
+    name = PROVENANCE_FILE if not resume else f"provenance-resume-{int(time.time())}.json"
     with open(os.path.join(job.run_dir, name), "w", encoding="utf-8") as fh:
         json.dump(provenance(command, cwd), fh, indent=2)
         fh.write("\n")
     env = dict(os.environ, OMP_NUM_THREADS="1", MKL_NUM_THREADS="1")
     start = time.time()
     mode = "a" if resume else "w"
-    with open(os.path.join(job.run_dir, "stdout.log"), mode, encoding="utf-8") as log:
+    with open(os.path.join(job.run_dir, LOG_FILE), mode, encoding="utf-8") as log:
         returncode = launch(command, cwd, log, env)
     seconds = time.time() - start
     status = "ok" if returncode == 0 and is_done(job.run_dir) else f"failed ({returncode})"

@@ -1,15 +1,15 @@
 """A run folder as data: :class:`RunResult` (the curves, SPS and timings of one run) and the
 readers that fill it from ``<run dir>/metrics.jsonl`` and the files beside it.
 
-A run folder holds ``metrics.jsonl`` (one JSON record per line: ``step`` and TensorBoard keys such
-as :data:`EVAL_KEY`, :data:`TRAIN_KEY`, :data:`SPS_KEY` and ``perf/<section>_s`` timings),
-``config.json``, ``command.json`` (written by the runner), ``DONE`` once the run has finished, and
-``provenance.json``. Training, tuning, the backends and the reports all read runs through here.
+The run-folder contract (file names, metric keys, the ``DONE`` schema, the readers of
+``metrics.jsonl`` and ``DONE``) is :mod:`cleanrl_cbd.utils.runlog`, which the scripts write
+with; the runner adds ``command.json``, ``stdout.log`` and ``provenance.json``
+(:mod:`benchmarks.execute`). Tuning, the backends and the reports read runs through here.
 
 Example:
     >>> import tempfile
     >>> run_dir = tempfile.mkdtemp()
-    >>> with open(os.path.join(run_dir, "metrics.jsonl"), "w") as fh:
+    >>> with open(os.path.join(run_dir, METRICS_FILE), "w") as fh:
     ...     _ = fh.write('{"step": 50, "eval/episodic_return": 8.0}\\n')
     ...     _ = fh.write('{"step": 100, "eval/episodic_return": 10.0, "final": true}\\n')
     >>> run = load_run(run_dir, "CartPole-v1", "DQN", 0)
@@ -27,10 +27,24 @@ from typing import Any
 
 import numpy as np
 
-EVAL_KEY = "eval/episodic_return"
-SPS_KEY = "charts/SPS"
-TRAIN_KEY = "charts/episodic_return"
-PERF_PREFIX = "perf/"
+from cleanrl_cbd.utils.runlog import (
+    EVAL_KEY,
+    FINAL_KEY,
+    METRICS_FILE,
+    PERF_PREFIX,
+    SPS_KEY,
+    STEP_KEY,
+    TRAIN_KEY,
+    is_done,
+    read_metrics,
+)
+
+COMMAND_FILE = "command.json"
+"""The runner's record of a run's command line and working directory."""
+LOG_FILE = "stdout.log"
+"""The script's stdout and stderr, as the runner captured them."""
+CHECKPOINT_MANIFEST = "checkpoint.json"
+"""A script checkpoint's manifest (``cleanrl_cbd.utils.checkpoint``), one per run folder."""
 # The early window is the first STAGE_FRACTION of the budget, the late one the last.
 STAGE_FRACTION = 1.0 / 3.0
 
@@ -125,21 +139,6 @@ def read_perf(records: list[dict[str, Any]]) -> dict[str, float]:
     return {}
 
 
-def read_metrics(path: str) -> list[dict[str, Any]]:
-    """The JSON records of a ``metrics.jsonl``; a torn last line (a killed run) is ignored."""
-    records = []
-    with open(path, encoding="utf-8") as fh:
-        for line in fh:
-            line = line.strip()
-            if not line:
-                continue
-            try:
-                records.append(json.loads(line))
-            except json.JSONDecodeError:
-                continue
-    return records
-
-
 def read_json(path: str) -> Any:
     """A JSON file's content; None when it is missing."""
     if not os.path.exists(path):
@@ -150,14 +149,14 @@ def read_json(path: str) -> Any:
 
 def load_run(run_dir: str, env_id: str, variant: str, seed: int) -> RunResult | None:
     """The curves, SPS and timings of one run folder; None without a ``metrics.jsonl``."""
-    path = os.path.join(run_dir, "metrics.jsonl")
+    path = os.path.join(run_dir, METRICS_FILE)
     if not os.path.exists(path):
         return None
     records = read_metrics(path)
-    evals = [(r["step"], r[EVAL_KEY]) for r in records if EVAL_KEY in r]
-    episodes = [(r["step"], r[TRAIN_KEY]) for r in records if TRAIN_KEY in r and "step" in r]
+    evals = [(r[STEP_KEY], r[EVAL_KEY]) for r in records if EVAL_KEY in r]
+    episodes = [(r[STEP_KEY], r[TRAIN_KEY]) for r in records if TRAIN_KEY in r and STEP_KEY in r]
     sps = [r[SPS_KEY] for r in records if SPS_KEY in r]
-    command_file = read_json(os.path.join(run_dir, "command.json")) or {}
+    command_file = read_json(os.path.join(run_dir, COMMAND_FILE)) or {}
     return RunResult(
         env_id=env_id,
         variant=variant,
@@ -166,22 +165,9 @@ def load_run(run_dir: str, env_id: str, variant: str, seed: int) -> RunResult | 
         eval_steps=np.array([s for s, _ in evals], dtype=np.int64),
         eval_returns=np.array([v for _, v in evals], dtype=np.float64),
         sps=float(sps[-1]) if sps else math.nan,
-        done=os.path.exists(os.path.join(run_dir, "DONE")) or any(r.get("final") for r in records),
+        done=is_done(run_dir) or any(r.get(FINAL_KEY) for r in records),
         command=list(command_file.get("command", [])),
         train_steps=np.array([s for s, _ in episodes], dtype=np.int64),
         train_returns=np.array([v for _, v in episodes], dtype=np.float64),
         perf=read_perf(records),
     )
-
-
-def read_done(run_dir: str) -> Any:
-    """The ``DONE`` marker's summary: its JSON, its text where it is not JSON, None if absent."""
-    path = os.path.join(run_dir, "DONE")
-    if not os.path.exists(path):
-        return None
-    with open(path, encoding="utf-8") as fh:
-        text = fh.read()
-    try:
-        return json.loads(text)
-    except json.JSONDecodeError:
-        return text.strip()

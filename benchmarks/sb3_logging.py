@@ -1,17 +1,18 @@
 """Stable-Baselines3 runs that log like the scripts: the env, the metrics callback and the model
 files that ``benchmarks/sb3_train.py`` and ``benchmarks/sb3_sac_reference.py`` share.
 
-A run folder gets ``metrics.jsonl`` with the scripts' keys (``charts/episodic_return``,
-``charts/episodic_length``, ``charts/SPS``, ``eval/episodic_return``; the last evaluation has
-``"final": true``), the same scalars in TensorBoard, and, with ``--save-model``, ``model.zip``,
-``model.pt`` and (CBDDQN) ``beliefs.npz``.
+A run folder gets ``metrics.jsonl`` and TensorBoard's scalars through the scripts' own writer
+(:class:`cleanrl_cbd.utils.runlog.MetricLogger`), with the scripts' keys
+(``charts/episodic_return``, ``charts/episodic_length``, ``charts/SPS``,
+``eval/episodic_return``; the last evaluation has ``"final": true``), and, with
+``--save-model``, ``model.zip``, ``model.pt`` and (CBDDQN) ``beliefs.npz``.
 """
 
 from __future__ import annotations
 
-import json
 import os
 import time
+from collections.abc import Mapping
 from typing import Any, Protocol
 
 import gymnasium as gym
@@ -22,9 +23,9 @@ from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.vec_env import VecEnv, VecNormalize, sync_envs_normalization
-from torch.utils.tensorboard import SummaryWriter
 
 from cbd_wrappers.sb3 import CBDDQN
+from cleanrl_cbd.utils.runlog import EVAL_KEY, FINAL_KEY, SPS_KEY, TRAIN_KEY, MetricLogger
 
 
 class EvalSettings(Protocol):
@@ -52,20 +53,22 @@ class MetricsCallback(BaseCallback):
     """Writes metrics.jsonl + TensorBoard: every finished episode, SPS and periodic evals."""
 
     def __init__(
-        self, args: EvalSettings, run_dir: str, writer: SummaryWriter, eval_env: VecEnv
+        self,
+        args: EvalSettings,
+        run_dir: str,
+        eval_env: VecEnv,
+        hyperparameters: Mapping[str, Any] | None = None,
     ) -> None:
         super().__init__()
-        self.args, self.writer, self.eval_env = args, writer, eval_env
-        self.metrics = open(os.path.join(run_dir, "metrics.jsonl"), "a", encoding="utf-8")
+        self.args, self.eval_env = args, eval_env
+        self.run_log = MetricLogger(run_dir, hyperparameters)
         self.next_eval = args.eval_every if args.eval_every > 0 else None
         self.next_sps = 1_000
         self.eval_seconds = 0.0
         self.last_return = float("nan")
 
     def log(self, key: str, value: float, **extra: Any) -> None:
-        step = int(self.num_timesteps)
-        self.writer.add_scalar(key, value, step)
-        self.metrics.write(json.dumps({"step": step, key: float(value), **extra}) + "\n")
+        self.run_log.log(int(self.num_timesteps), {key: float(value), **extra})
 
     def sps(self) -> float:
         # Evaluation time is not training time.
@@ -86,7 +89,7 @@ class MetricsCallback(BaseCallback):
         )
         self.eval_seconds += time.perf_counter() - t0
         value = float(np.mean(returns))
-        self.log("eval/episodic_return", value, **({"final": True} if final else {}))
+        self.log(EVAL_KEY, value, **({FINAL_KEY: True} if final else {}))
         return value
 
     def _on_training_start(self) -> None:
@@ -98,20 +101,19 @@ class MetricsCallback(BaseCallback):
             episode = info.get("episode")
             if episode is not None:
                 self.last_return = float(episode["r"])
-                self.log("charts/episodic_return", episode["r"])
+                self.log(TRAIN_KEY, episode["r"])
                 self.log("charts/episodic_length", episode["l"])
         if self.num_timesteps >= self.next_sps:
             self.next_sps += 1_000
-            self.log("charts/SPS", self.sps())
+            self.log(SPS_KEY, self.sps())
         if self.next_eval is not None and self.num_timesteps >= self.next_eval:
             self.next_eval += self.args.eval_every
             self.evaluate()
         return True
 
     def close(self) -> None:
-        self.log("charts/SPS", self.sps())
-        self.metrics.flush()
-        self.metrics.close()
+        self.log(SPS_KEY, self.sps())
+        self.run_log.close()
 
 
 def save_model_files(model: BaseAlgorithm, run_dir: str) -> None:

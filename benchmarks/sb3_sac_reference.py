@@ -14,7 +14,6 @@ Example:
 
 from __future__ import annotations
 
-import json
 import os
 import sys
 import time
@@ -24,12 +23,12 @@ from typing import Any
 import torch
 import tyro
 from stable_baselines3 import SAC
-from torch.utils.tensorboard import SummaryWriter
 
 if __package__ in (None, ""):
     # The harness runs this file by path, and `benchmarks` is not an installed package.
     sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 from benchmarks.sb3_logging import MetricsCallback, make_env, save_model_files  # noqa: E402
+from cleanrl_cbd.utils.runlog import write_config, write_done  # noqa: E402
 
 
 @dataclass
@@ -62,8 +61,7 @@ def main(args: Args) -> dict[str, Any]:
     run_name = args.run_name or f"{args.env_id}__sb3_sac__{args.seed}__{int(time.time())}"
     run_dir = os.path.join(args.output_dir, run_name)
     os.makedirs(run_dir, exist_ok=True)
-    with open(os.path.join(run_dir, "config.json"), "w", encoding="utf-8") as fh:
-        json.dump({**asdict(args), "run_name": run_name}, fh, indent=2)
+    write_config(run_dir, {**asdict(args), "run_name": run_name})
     torch.set_num_threads(args.threads)
     env = make_env(args.env_id, args.seed, 1)
     eval_env = make_env(args.env_id, args.seed + 10_000, 1)
@@ -84,19 +82,16 @@ def main(args: Args) -> dict[str, Any]:
         device="cpu",
         verbose=0,
     )
-    writer = SummaryWriter(run_dir)
-    callback = MetricsCallback(args, run_dir, writer, eval_env)
+    callback = MetricsCallback(args, run_dir, eval_env)
     model.learn(args.total_timesteps, callback=callback, progress_bar=sys.stdout.isatty())
     final = callback.evaluate(final=True)
     sps = callback.sps()
     callback.close()
     if args.save_model:
         save_model_files(model, run_dir)
-    writer.close()
     env.close()
     eval_env.close()
-    with open(os.path.join(run_dir, "DONE"), "w", encoding="utf-8") as fh:
-        fh.write("done\n")
+    write_done(run_dir, int(model.num_timesteps), final, sps)  # the scripts' DONE schema
     print(f"{run_name}: final eval return {final:.1f}, {sps:.0f} steps/s")
     return {"run_dir": run_dir, "final_eval": final, "sps": sps}
 

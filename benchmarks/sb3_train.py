@@ -8,7 +8,9 @@ paper's Table 4 PPO column) and ``--learning-rate``, ``--gamma`` and ``--num-env
 The run writes ``<output-dir>/<run-name>/metrics.jsonl`` (``step`` plus
 ``charts/episodic_return``, ``charts/episodic_length``, ``charts/SPS`` or
 ``eval/episodic_return``; the last eval has ``"final": true``), ``config.json``, TensorBoard
-events and, at the very end, a ``DONE`` marker, so the benchmark harness can run it.
+events and, at the very end, the scripts' ``DONE`` summary (``cleanrl_cbd.utils.runlog``), so
+the benchmark harness can run it. The store flags are the scripts' (``--cbd-warmup``,
+``--cbd-refit-every``); the old ``--belief-warmup`` and ``--refit-every`` still parse.
 
 Example:
     python benchmarks/sb3_train.py --env-id CartPole-v1 --total-timesteps 50000 --seed 100 --cbd
@@ -17,7 +19,6 @@ Example:
 
 from __future__ import annotations
 
-import json
 import os
 import sys
 import time
@@ -29,9 +30,10 @@ import tyro
 from stable_baselines3 import DQN, PPO
 from stable_baselines3.common.logger import configure
 from stable_baselines3.common.vec_env import VecEnv, VecNormalize
-from torch.utils.tensorboard import SummaryWriter
 
 from cbd_wrappers.sb3 import CBDDQN
+from cleanrl_cbd.utils.renamed import as_flag
+from cleanrl_cbd.utils.runlog import write_config, write_done
 
 if __package__ in (None, ""):
     # The harness runs this file by path, and `benchmarks` is not an installed package.
@@ -41,8 +43,6 @@ from benchmarks.sb3_logging import MetricsCallback, make_env, save_model_files  
 
 @dataclass
 class Args:
-    exp_name: str = "sb3_dqn"
-    """the name of this experiment"""
     algo: Literal["dqn", "ppo"] = "dqn"
     """DQN (CBDDQN with --cbd) or PPO (--no-cbd only)"""
     env_id: str = "CartPole-v1"
@@ -68,7 +68,7 @@ class Args:
     output_dir: str = "runs"
     """the folder the run directory goes in"""
     run_name: str | None = None
-    """the run directory's name (default: env__exp__variant__seed__time)"""
+    """the run directory's name (default: env__sb3_variant__seed__time)"""
     eval_every: int = 5_000
     """evaluate deterministically every this many steps (0: only at the end)"""
     eval_episodes: int = 10
@@ -143,9 +143,9 @@ class Args:
     """P_k at the category of s' (next) or of s (current)"""
     belief_forgetting: float = 1.0
     """per-pair forgetting factor of the action counts, in (0, 1]"""
-    belief_warmup: int = 1_000
+    cbd_warmup: int = 1_000
     """observations before the first k-means fit"""
-    refit_every: int = 10_000
+    cbd_refit_every: int = 10_000
     """observations between k-means refits"""
 
 
@@ -206,7 +206,7 @@ def build_model(args: Args, env: VecEnv, device: str) -> DQN | PPO:
         temperature=args.temperature,
         prior_state=args.prior_state,
         belief_forgetting=args.belief_forgetting,
-        store_kwargs={"warmup": args.belief_warmup, "refit_every": args.refit_every},
+        store_kwargs={"warmup": args.cbd_warmup, "refit_every": args.cbd_refit_every},
         **dqn_kwargs,
     )
 
@@ -251,13 +251,11 @@ def make_train_env(args: Args) -> VecEnv:
 def main(args: Args) -> dict[str, Any]:
     check_args(args)
     variant = "ppo" if args.algo == "ppo" else "cbddqn" if args.cbd else "dqn"
-    run_name = args.run_name or (
-        f"{args.env_id}__{args.exp_name}__{variant}__{args.seed}__{int(time.time())}"
-    )
+    env_name = args.env_id.replace("/", "-")
+    run_name = args.run_name or f"{env_name}__sb3_{variant}__{args.seed}__{int(time.time())}"
     run_dir = os.path.join(args.output_dir, run_name)
     os.makedirs(run_dir, exist_ok=True)
-    with open(os.path.join(run_dir, "config.json"), "w", encoding="utf-8") as fh:
-        json.dump({**asdict(args), "variant": variant, "run_name": run_name}, fh, indent=2)
+    write_config(run_dir, {**asdict(args), "variant": variant, "run_name": run_name})
     if args.track:
         import wandb  # optional dependency
 
@@ -280,9 +278,7 @@ def main(args: Args) -> dict[str, Any]:
     model = build_model(args, env, device)
     # SB3's own keys (train/loss, cbd/*, rollout/*) go to TensorBoard beside ours.
     model.set_logger(configure(os.path.join(run_dir, "sb3"), ["tensorboard"]))
-    writer = SummaryWriter(run_dir)
-    writer.add_text("hyperparameters", json.dumps(asdict(args)))
-    callback = MetricsCallback(args, run_dir, writer, eval_env)
+    callback = MetricsCallback(args, run_dir, eval_env, hyperparameters=asdict(args))
     model.learn(args.total_timesteps, callback=callback, progress_bar=sys.stdout.isatty())
 
     if args.capture_video:
@@ -293,15 +289,43 @@ def main(args: Args) -> dict[str, Any]:
     callback.close()
     if args.save_model:
         save_model_files(model, run_dir)
-    writer.close()
     env.close()
     callback.eval_env.close()
-    with open(os.path.join(run_dir, "DONE"), "w", encoding="utf-8") as fh:
-        fh.write("done\n")
+    write_done(run_dir, int(model.num_timesteps), final, sps)  # the scripts' DONE schema
     if not sys.stdout.isatty():
         print(f"{run_name}: final eval return {final:.1f}, {sps:.0f} steps/s")
     return {"run_dir": run_dir, "final_eval": final, "sps": sps}
 
 
+# Old field -> new field: the scripts' names for the same store knobs. The old flags still parse
+# for one release, hidden from --help, with a note each (as cleanrl_cbd.utils.renamed does for
+# the scripts).
+RENAMED = {"belief_warmup": "cbd_warmup", "refit_every": "cbd_refit_every"}
+
+
+def parse_args(argv: list[str] | None = None) -> Args:
+    """The ``Args`` of a command line; each old flag name is replaced by its new one, with a
+    note on stderr.
+
+    Example:
+        >>> args = parse_args(["--belief-warmup", "64", "--cbd-refit-every=128"])
+        >>> args.cbd_warmup, args.cbd_refit_every
+        (64, 128)
+    """
+    renamed = {as_flag(old): as_flag(new) for old, new in RENAMED.items()}
+    tokens = []
+    for token in sys.argv[1:] if argv is None else argv:
+        name, sep, value = token.partition("=")
+        new = renamed.get(name.replace("_", "-")) if token.startswith("--") else None
+        if new is not None:
+            print(
+                f"note: {name} is deprecated and goes in the next release; use {new}",
+                file=sys.stderr,
+            )
+            token = new + sep + value
+        tokens.append(token)
+    return tyro.cli(Args, args=tokens)
+
+
 if __name__ == "__main__":
-    main(tyro.cli(Args))
+    main(parse_args())

@@ -46,7 +46,14 @@ import numpy as np
 from benchmarks.core.paths import REPO_ROOT
 from benchmarks.core.provenance import code_version, machine
 from benchmarks.core.stats import MIN_RUNS_FOR_CI, bootstrap_ci
-from benchmarks.run_folders import read_metrics
+from cleanrl_cbd.utils.runlog import (
+    EVAL_KEY,
+    METRICS_FILE,
+    SPS_KEY,
+    is_done,
+    read_done,
+    read_metrics,
+)
 
 Impl = Literal["cbd", "off", "sb3", "cleanrl"]
 CLEANRL_RUN = os.path.normpath(
@@ -305,21 +312,15 @@ def last_number(text: str, pattern: str) -> float | None:
 
 def script_result(run_dir: str) -> tuple[float | None, float | None]:
     """(SPS, final eval return) of a script's run: the ``DONE`` summary, else ``metrics.jsonl``."""
-    summary: dict[str, Any] = {}
-    done = os.path.join(run_dir, "DONE")
-    try:
-        with open(done, encoding="utf-8") as fh:
-            summary = json.loads(fh.read() or "{}")
-    except (OSError, json.JSONDecodeError):
-        pass
-    sps, ret = summary.get("charts/SPS"), summary.get("eval/episodic_return")
-    metrics = os.path.join(run_dir, "metrics.jsonl")
+    summary = read_done(run_dir) or {}
+    sps, ret = summary.get(SPS_KEY), summary.get(EVAL_KEY)
+    metrics = os.path.join(run_dir, METRICS_FILE)
     records = read_metrics(metrics) if os.path.exists(metrics) else []
     for record in reversed(records):
-        if sps is None and "charts/SPS" in record:
-            sps = record["charts/SPS"]
-        if ret is None and "eval/episodic_return" in record:
-            ret = record["eval/episodic_return"]
+        if sps is None and SPS_KEY in record:
+            sps = record[SPS_KEY]
+        if ret is None and EVAL_KEY in record:
+            ret = record[EVAL_KEY]
     as_float = lambda x: None if x is None or not math.isfinite(float(x)) else float(x)
     return as_float(sps), as_float(ret)
 
@@ -360,7 +361,7 @@ def measure(
         if config.kind == "script":
             run_dir = os.path.join(out, "run")
             result.sps, result.eval_return = script_result(run_dir)
-            result.ok = result.ok and os.path.exists(os.path.join(run_dir, "DONE"))
+            result.ok = result.ok and is_done(run_dir)
         elif config.kind == "cleanrl":
             result.sps = last_number(text, r"SPS: (\d+(?:\.\d+)?)")
         else:

@@ -52,14 +52,15 @@ from typing import Any, TypeVar
 from benchmarks import tuning
 from benchmarks.backends.process_group import run_in_group
 from benchmarks.core.paths import REPO_ROOT
-from benchmarks.execute import Job, is_done, run_job
+from benchmarks.execute import Job, run_job
+from benchmarks.run_folders import CHECKPOINT_MANIFEST as MANIFEST
 from benchmarks.run_folders import load_run
 from benchmarks.spaces import suggest
 from benchmarks.suites import get_suite
 from benchmarks.tuning import StudySettings, TrialConfig, run_trial
+from cleanrl_cbd.utils.runlog import is_done
 
 T = TypeVar("T")
-MANIFEST = "checkpoint.json"  # cleanrl_cbd.checkpoint's manifest, one per run folder
 RAY_MISSING = "--backend ray needs Ray Tune: pip install 'cbd-rl[ray]' (or use the local backend)"
 DEFAULT_STORAGE = os.path.join("benchmarks", "ray_results")
 # Only code goes to the nodes (beside what .gitignore leaves out): not git's objects, run

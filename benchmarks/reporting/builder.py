@@ -54,6 +54,7 @@ from benchmarks.reporting.significance import Comparisons, family_tests, groups,
 from benchmarks.reporting.tuned_section import tuned_section
 from benchmarks.run_folders import STAGE_FRACTION, TRAIN_KEY, RunResult, sample_std
 from benchmarks.suites import TUNED_DIR, Suite
+from cleanrl_cbd.utils.runlog import PROVENANCE_FILE
 
 # Known timing sections in loop order; others go after them, and "eval" always last.
 PERF_SECTIONS = ("categorize", "act", "env", "observe", "bootstrap", "update")
@@ -218,7 +219,7 @@ def machine_line(results: list[RunResult], fallback: str) -> str:
     machines: dict[str, int] = {}
     for r in results:
         prov = r.record.get("provenance") or {}
-        if prov.get("source") != "provenance.json":
+        if prov.get("source") != PROVENANCE_FILE:
             return fallback
         name = f"{prov.get('nproc', '?')} cores ({prov.get('cpu_model', 'unknown CPU')}), "
         name += f"torch {prov.get('torch', '?')}"

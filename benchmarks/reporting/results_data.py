@@ -51,8 +51,9 @@ from typing import Any
 import numpy as np
 
 from benchmarks.core.paths import REPO_ROOT
-from benchmarks.run_folders import RunResult, load_run, read_done, read_json
+from benchmarks.run_folders import COMMAND_FILE, RunResult, load_run, read_json
 from benchmarks.suites import Suite, get_suite
+from cleanrl_cbd.utils.runlog import CONFIG_FILE, METRICS_FILE, PROVENANCE_FILE, read_done
 
 FORMAT = "cbd-rl-results"
 FORMAT_VERSION = 1
@@ -102,10 +103,10 @@ def file_hashes(run_dir: str) -> dict[str, dict[str, Any]]:
 def run_provenance(run_dir: str, config: dict[str, Any] | None) -> dict[str, Any]:
     """What the folder says the run ran on: ``provenance.json`` (and any resume's), else the
     commit and versions its ``config.json`` holds, and "not recorded" for what it does not."""
-    recorded = read_json(os.path.join(run_dir, "provenance.json"))
+    recorded = read_json(os.path.join(run_dir, PROVENANCE_FILE))
     resumes = sorted(name for name in os.listdir(run_dir) if name.startswith("provenance-resume-"))
     if recorded is not None:
-        out = {"source": "provenance.json", **recorded}
+        out = {"source": PROVENANCE_FILE, **recorded}
     else:
         config = config or {}
         out = {
@@ -162,7 +163,7 @@ def _number(value: float) -> float | None:
 def describe_run(result: RunResult) -> dict[str, Any]:
     """The manifest's entry of a run read from its folder (its curves go to curves.csv.gz)."""
     run_dir = result.run_dir
-    config = read_json(os.path.join(run_dir, "config.json"))
+    config = read_json(os.path.join(run_dir, CONFIG_FILE))
     beliefs = os.path.join(run_dir, "beliefs.npz")
     return {
         "env": result.env_id,
@@ -176,7 +177,7 @@ def describe_run(result: RunResult) -> dict[str, Any]:
         "n_eval": len(result.eval_returns),
         "n_train": len(result.train_returns),
         "config": config,
-        "command": read_json(os.path.join(run_dir, "command.json")),
+        "command": read_json(os.path.join(run_dir, COMMAND_FILE)),
         "provenance": run_provenance(run_dir, config),
         "files": file_hashes(run_dir),
         "beliefs": belief_summary(beliefs) if os.path.exists(beliefs) else None,
@@ -354,8 +355,8 @@ def merge(published: list[RunResult], found: list[RunResult], suite: Suite) -> l
     by_key = {r.key: r for r in published if r.key in order}
     for r in found:
         old = by_key.get(r.key)
-        old_hash = (old.record.get("files") or {}).get("metrics.jsonl") if old else None
-        new_hash = (r.record.get("files") or {}).get("metrics.jsonl")
+        old_hash = (old.record.get("files") or {}).get(METRICS_FILE) if old else None
+        new_hash = (r.record.get("files") or {}).get(METRICS_FILE)
         if old_hash and new_hash and old_hash["sha256"] != new_hash["sha256"]:
             raise PublishedDataError(
                 f"{r.run_dir}: its metrics.jsonl differs from the published run "

@@ -150,8 +150,9 @@ def test_the_manifest_says_what_each_run_is(tmp_path: Path, rich_suite: tuple[Su
     entry = by_key["CartPole-v1", "CBD", 0]
     assert entry["config"] == {"seed": 0, "torch": "2.5.1+cpu"}
     assert entry["command"]["command"] == ["python", "a.py", "--seed", "0"]
-    assert entry["done"] is True and entry["done_summary"] == {
+    assert entry["done"] is True and entry["done_summary"] == {  # runlog's DONE schema
         "global_step": 300,
+        "eval/episodic_return": None,
         "charts/SPS": 99.5,
     }
     assert entry["sps"] == 100.0 and entry["perf"] == {"env": 1.0, "update": 0.1 / 3, "eval": 0.5}
