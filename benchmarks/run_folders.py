@@ -56,7 +56,7 @@ class RunResult:
 
     Example:
         >>> r = RunResult("E", "V", 0, "", np.array([10, 20]), np.array([2.0, 4.0]), 1.0, True)
-        >>> r.final, r.auc(20)
+        >>> r.final, r.auc()
         (4.0, 2.5)
     """
 
@@ -83,8 +83,9 @@ class RunResult:
     def final(self) -> float:
         return float(self.eval_returns[-1]) if len(self.eval_returns) else math.nan
 
-    def auc(self, budget: int) -> float:
-        """Mean eval return over training: the trapezoidal area under the eval curve / budget.
+    def auc(self) -> float:
+        """Mean eval return over training: the trapezoidal area under the eval curve divided by
+        the last evaluation's step (the budget: the scripts evaluate at the end).
 
         The curve starts at the first evaluation; it is held flat back to step 0.
         """

@@ -167,10 +167,10 @@ DQN_VARIANTS = (
     Variant("Double DQN", DQN_SCRIPT, ("--no-cbd", "--double")),
     Variant("Dueling DQN", DQN_SCRIPT, ("--no-cbd", "--dueling")),
 )
-# cbd_dqn.py's previous, cheaper DQN settings: 4 envs, a 64x64 network, 64 gradient steps per
-# 256 env steps (a replay ratio of 1/4, half the default's), lr 1e-3 annealed to 0. The
-# LunarLander, CarRacing and MetaDrive budgets were sized for them; the defaults (zoo's CartPole
-# DQN) cost about 3x the compute per env step.
+# Cheaper DQN settings than cbd_dqn.py's defaults (zoo's CartPole DQN, about 3x the compute per
+# env step): 4 envs, a 64x64 network, 64 gradient steps per 256 env steps (a replay ratio of 1/4,
+# half the default's), lr 1e-3 annealed to 0. The LunarLander, CarRacing and MetaDrive budgets
+# are sized for these.
 COMPACT_DQN_ARGS = (
     "--num-envs",
     "4",
@@ -241,9 +241,8 @@ SUITES: dict[str, Suite] = {
         "both with rl-baselines3-zoo's tuned CartPole DQN hyperparameters; 50k steps.",
         results_dir="benchmarks/results/sb3-cartpole",
     ),
-    # Both run (benchmarks/results/mujoco, benchmarks/results/atari). On idle cores with
-    # --jobs 2: mujoco ~75 min (SAC: ~130 gradient updates/s for the machine), atari ~50 min
-    # (PPO: ~200 agent steps/s per job).
+    # Budgets that fit a session on 2 idle cores with --jobs 2: SAC makes ~130 gradient
+    # updates/s on such a machine, PPO ~200 agent steps/s a job.
     "mujoco": Suite(
         name="mujoco",
         envs=(
@@ -302,11 +301,11 @@ SUITES: dict[str, Suite] = {
 #   idle thread (63 ms with both cores busy: benchmarks/results/carracing/pixel_overhead.md),
 #   64 of them every 256 steps (Nature DQN's one update per 4 steps at batch 32), so ~65 steps/s
 #   a run: 30k steps plus 2 evaluations of 5 episodes take ~9 minutes a run, 3 rounds of 2 runs
-#   ~30 minutes (the committed run: 690-745 s a run, 36 minutes in all).
+#   ~30 minutes.
 # - metadrive: state-only MetaDrive, 4 simulator processes a run in an AsyncVectorEnv plus one
 #   for evaluation, measured at ~140 steps/s a run with two runs side by side; 25k steps plus
-#   start-up take ~3.3 minutes a run, 24 rounds of 2 runs ~80 minutes (the committed run: 57
-#   minutes; SROYCTRYS is among the slowest maps, the others ran at up to 342 steps/s).
+#   start-up take ~3.3 minutes a run, 24 rounds of 2 runs ~80 minutes (SROYCTRYS is among the
+#   slowest maps).
 #   The greedy policy on a fixed map is deterministic, so 2 eval episodes suffice.
 SUITES["carracing"] = Suite(
     name="carracing",

@@ -110,8 +110,8 @@ class TrialConfig:
         env = EnvSpec(
             self.env_id,
             self.total_timesteps,
-            # One torch thread: trials run several seeds at once (and the studies' first trials
-            # ran at cbd_dqn's former default of 1).
+            # One torch thread: a trial runs several seeds at once, and every trial of a study
+            # must run as its first trials did.
             ("--threads", "1", "--eval-every", str(self.eval_every))
             + ("--eval-episodes", str(self.eval_episodes)),
         )
@@ -157,7 +157,7 @@ def run_trial(config: TrialConfig, n_jobs: int = 1, runner: Runner = run_job) ->
         if status["status"] not in ("ok", "skipped") or run is None or not len(run.eval_returns):
             result.failed.append(seed)
             continue
-        result.auc[seed] = run.auc(config.total_timesteps)
+        result.auc[seed] = run.auc()
     if not result.failed:
         result.value = sum(result.auc.values()) / len(result.auc)
     return result

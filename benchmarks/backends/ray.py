@@ -281,7 +281,7 @@ def _final_metrics(job: Job) -> dict[str, float]:
     run = load_run(job.run_dir, job.run.env.env_id, job.run.variant.name, job.run.seed)
     if run is None or not len(run.eval_returns):
         return {}
-    return {"final_return": run.final, "auc": run.auc(job.run.env.total_timesteps)}
+    return {"final_return": run.final, "auc": run.auc()}
 
 
 def run_trainable(config: dict[str, Any]) -> None:

@@ -64,7 +64,7 @@ EVAL_SECTION = "eval"
 # ---------------------------------------------------------------------------- statistics
 
 
-def score_matrix(results: list[RunResult], variant: str, envs: list[str], key: str, budgets):
+def score_matrix(results: list[RunResult], variant: str, envs: list[str], key: str) -> np.ndarray:
     """(runs, tasks) matrix of a metric for one variant; runs are matched by seed order."""
     columns = []
     for env in envs:
@@ -74,7 +74,7 @@ def score_matrix(results: list[RunResult], variant: str, envs: list[str], key: s
         if key == "final":
             columns.append([r.final for r in rows])
         else:
-            columns.append([r.auc(budgets[env]) for r in rows])
+            columns.append([r.auc() for r in rows])
     n = min((len(c) for c in columns), default=0)
     if n == 0:
         return np.zeros((0, len(envs)))
@@ -190,20 +190,6 @@ def perf_table(
     return table
 
 
-def normalized(results: list[RunResult], envs: list[str], key: str, budgets) -> dict[str, Any]:
-    """Min-max normalise each env's scores over all runs of all variants (for aggregates)."""
-    lo, hi = {}, {}
-    for env in envs:
-        vals = [
-            r.final if key == "final" else r.auc(budgets[env]) for r in results if r.env_id == env
-        ]
-        lo[env], hi[env] = (min(vals), max(vals)) if vals else (0.0, 1.0)
-    return {"lo": lo, "hi": hi}
-
-
-# ---------------------------------------------------------------------------- plots
-
-
 # ---------------------------------------------------------------------------- report
 def machine_line(results: list[RunResult], fallback: str) -> str:
     """The machines the runs record (their ``provenance.json``), with how many runs ran on
@@ -268,7 +254,7 @@ def write_csv(results: list[RunResult], suite: Suite, path: str) -> None:
                 r.seed,
                 budget,
                 f"{r.final:.3f}",
-                f"{r.auc(budget):.3f}",
+                f"{r.auc():.3f}",
                 f"{r.sps:.0f}",
                 len(r.eval_returns),
                 results_data.shown_dir(r.run_dir),
@@ -351,7 +337,7 @@ def build_report(
                 continue
             entry: dict[str, Any] = {"n": len(rows)}
             for key in ("final", "auc"):
-                scores = score_matrix(results, variant.name, [env], key, budgets)
+                scores = score_matrix(results, variant.name, [env], key)
                 entry[key] = iqm(scores)
                 entry[f"{key}_ci"] = stratified_bootstrap_ci(iqm, scores, reps=reps)
                 entry[f"{key}_range"] = (float(np.min(scores)), float(np.max(scores)))
@@ -363,8 +349,8 @@ def build_report(
         for key in ("final", "auc"):
             per_env = {}
             for env in envs:
-                x = score_matrix(results, suite.cbd, [env], key, budgets)
-                y = score_matrix(results, baseline, [env], key, budgets)
+                x = score_matrix(results, suite.cbd, [env], key)
+                y = score_matrix(results, baseline, [env], key)
                 if len(x) and len(y):
                     per_env[env] = (
                         probability_of_improvement(x, y),
@@ -378,8 +364,8 @@ def build_report(
     for baseline in suite.baselines:
         for key in ("final", "auc"):
             for env in poi[baseline][key]:
-                x = score_matrix(results, suite.cbd, [env], key, budgets)
-                y = score_matrix(results, baseline, [env], key, budgets)
+                x = score_matrix(results, suite.cbd, [env], key)
+                y = score_matrix(results, baseline, [env], key)
                 samples[baseline, key, env] = (x[:, 0], y[:, 0])
     tests = family_tests(families, samples)
 

@@ -470,7 +470,7 @@ def test_bootstrap_ci_is_scipys_paired_percentile_bootstrap() -> None:
 
 def test_auc_and_torn_lines(tmp_path: Path) -> None:
     r = run_folders.RunResult("E", "V", 0, "", np.array([10, 20]), np.array([2.0, 4.0]), 1.0, True)
-    assert r.auc(20) == pytest.approx((10 * 2 + 10 * 3) / 20)
+    assert r.auc() == pytest.approx((10 * 2 + 10 * 3) / 20)
     path = tmp_path / "m.jsonl"
     path.write_text('{"step": 1}\n{"step": 2, "to')
     assert run_folders.read_metrics(str(path)) == [{"step": 1}]

@@ -1,8 +1,8 @@
 """A one-row forward of cbd_dqn's default Q-network (4-256-256-2, acting on CartPole), timed
-between CartPole steps: on torch's default threads ("plain") and inside ``cleanrl_cbd.utils.perf.OneThread``
-("one thread"). A 64-row forward on all threads every 4th step stands for the training work in
-between. Then the cost of entering and leaving ``OneThread``, and whether one thread gives the
-same numbers as two. See acting-one-thread.md.
+between CartPole steps: on torch's default threads ("plain") and inside
+``cleanrl_cbd.utils.perf.OneThread`` ("one thread"). A 64-row forward on all threads every 4th
+step stands for the training work in between. Then the cost of entering and leaving
+``OneThread``, and whether one thread gives the same numbers as two. See acting-one-thread.md.
 
 usage: python benchmarks/results/speed-checks/acting_forward_bench.py [ROUNDS]
 """
