@@ -87,13 +87,15 @@ class ShuffledCategoriesStore(BeliefStore):
         random = self._shuffle_rng.integers(0, self.n_categories, size=len(k), dtype=np.int64)
         return np.where(k >= 0, random, k)
 
-    def _credit(self, z: np.ndarray, internal: np.ndarray, k: np.ndarray) -> None:
+    def _credit(
+        self, z: np.ndarray, internal: np.ndarray, k: np.ndarray, returns: np.ndarray | None = None
+    ) -> None:
         # k-means learns from the true nearest centroids (it categorises the -1 rows itself);
         # the belief from the random categories that were reported.
         credited, actions = self.ccf.credit(z, np.full(len(k), -1, np.int64), internal)
         if len(credited):
             credited = self._credited(k, len(credited))
-        self._learn(credited, actions)
+        self._learn(credited, actions, self._credited_returns(returns, len(credited)))
 
     def _credited(self, reported: np.ndarray, n: int) -> np.ndarray:
         """The categories the belief learns from: the reported one where a row has one, a fresh

@@ -10,7 +10,21 @@ from typing import Any
 import numpy as np
 
 from cbd_wrappers.categories import reported_categories
+from cbd_wrappers.outcome import PendingReturns, Released
 from cbd_wrappers.store import BeliefStore
+
+_NEEDS_REWARDS = (
+    "the store credits by outcome (belief_credit='outcome'): each step's rewards, terminated and "
+    "truncated must reach the pending pairs (act(actions, rewards=..., terminated=..., "
+    "truncated=...))"
+)
+
+
+def _step_flags(name: str, value: Any, n: int) -> np.ndarray:
+    flags = np.asarray(value)
+    if flags.shape != (n,) or flags.dtype.kind not in "biu":
+        raise ValueError(f"{name} must be ({n},) booleans, got {flags.dtype} {flags.shape}")
+    return flags.astype(bool)
 
 
 class PendingPairs:
@@ -31,6 +45,18 @@ class PendingPairs:
     and the credit validates and categorises them in one :meth:`BeliefStore.encode` of the
     batch. Nothing in the store changes between credits, so these are the categories a
     per-step encode would have given.
+
+    Outcome crediting (a store with ``belief_credit="outcome"``): each completed row also holds
+    its step's reward, ``terminated`` and ``truncated``, which :meth:`act` / :meth:`act_one`
+    must then be given (``ValueError`` otherwise). At a flush the batch goes, time-major, into
+    a :class:`~cbd_wrappers.outcome.PendingReturns` (:attr:`returns`) in one
+    :meth:`~cbd_wrappers.outcome.PendingReturns.push_block`, and a pair is credited, with
+    ``returns=G``, once its H-step return is known or its episode has ended; the others wait
+    there (at most ``credit_horizon`` − 1 per env, so memory stays bounded). A step whose env
+    does not credit its action (``credited`` False: the reset step of ``NEXT_STEP``) is no pair
+    and its reward belongs to no return. ``flush(cut=True)`` also credits the waiting pairs
+    with their return so far (the end of a run, ``store.freeze()``), and :meth:`end_episode`
+    ends an env's episode by hand (a reset in the middle of one).
 
     Example:
         >>> import gymnasium as gym
@@ -57,6 +83,19 @@ class PendingPairs:
         self.actions: np.ndarray | None = None
         self.k = np.zeros(self.flush_every + self.width, dtype=np.int64)
         self.n = 0
+        self.outcome = store.outcome is not None
+        self.returns: PendingReturns | None = None
+        """The pairs waiting for their return (outcome crediting only)."""
+        if self.outcome:
+            capacity = self.flush_every + self.width
+            self.returns = PendingReturns(self.width, store.credit_horizon, store.credit_gamma)
+            self.rewards = np.zeros(capacity, dtype=np.float64)
+            self.terminated = np.zeros(capacity, dtype=bool)
+            self.truncated = np.zeros(capacity, dtype=bool)
+            self.row_env = np.zeros(capacity, dtype=np.int64)
+            self.row_step = np.zeros(capacity, dtype=np.int64)
+            self.n_steps = 0
+            self._envs = np.arange(self.width, dtype=np.int64)
         store.attach(self)
 
     def observe(self, z: np.ndarray, k: np.ndarray, rows: np.ndarray | None = None) -> None:
@@ -114,9 +153,22 @@ class PendingPairs:
         """(width,) int64 reported categories of the current observations (0 before a fit)."""
         return reported_categories(self.k[self.n : self.n + self.width])
 
-    def act(self, actions: np.ndarray, credited: np.ndarray | None = None) -> None:
-        """Complete the current rows (or the ``credited`` ones) with their executed actions."""
+    def act(
+        self,
+        actions: np.ndarray,
+        credited: np.ndarray | None = None,
+        rewards: Any = None,
+        terminated: Any = None,
+        truncated: Any = None,
+    ) -> None:
+        """Complete the current rows (or the ``credited`` ones) with their executed actions.
+
+        ``rewards``, ``terminated`` and ``truncated`` (width,): the step's, one per env (all of
+        them, also with ``credited``); needed with outcome crediting, unused otherwise.
+        """
         n, width = self.n, self.width
+        if self.outcome:
+            self._outcome_rows(credited, rewards, terminated, truncated)
         if self.actions is None:
             a = np.asarray(actions)
             self.actions = np.empty((self.flush_every + width, *a.shape[1:]), a.dtype)
@@ -133,9 +185,46 @@ class PendingPairs:
         if self.n >= self.flush_every:
             self._drain(keep_current=False)  # the current observations were just completed
 
-    def act_one(self, action: Any) -> None:
-        """:meth:`act` for one env (``width == 1``) and one unbatched action."""
+    def _outcome_rows(
+        self, credited: np.ndarray | None, rewards: Any, terminated: Any, truncated: Any
+    ) -> None:
+        """Write the step's rewards and ends into the rows :meth:`act` completes (checked first:
+        a bad value changes nothing)."""
+        if rewards is None or terminated is None or truncated is None:
+            raise ValueError(_NEEDS_REWARDS)
+        width = self.width
+        r = np.asarray(rewards, dtype=np.float64).reshape(-1)
+        if r.shape != (width,) or not np.isfinite(r).all():
+            raise ValueError(f"rewards must be ({width},) finite numbers, got {np.shape(rewards)}")
+        term = _step_flags("terminated", terminated, width)
+        trunc = _step_flags("truncated", truncated, width)
+        envs = self._envs if credited is None else np.flatnonzero(credited)
+        rows = slice(self.n, self.n + len(envs))
+        self.rewards[rows] = r[envs]
+        self.terminated[rows] = term[envs]
+        self.truncated[rows] = trunc[envs]
+        self.row_env[rows] = envs
+        self.row_step[rows] = self.n_steps
+        self.n_steps += 1
+
+    def act_one(
+        self, action: Any, reward: Any = None, terminated: Any = None, truncated: Any = None
+    ) -> None:
+        """:meth:`act` for one env (``width == 1``) and one unbatched action (and, with outcome
+        crediting, its step's reward, ``terminated`` and ``truncated``)."""
         n = self.n
+        if self.outcome:
+            if reward is None or terminated is None or truncated is None:
+                raise ValueError(_NEEDS_REWARDS)
+            r = float(reward)
+            if not np.isfinite(r):
+                raise ValueError(f"rewards must be finite numbers, got {reward!r}")
+            self.rewards[n] = r
+            self.terminated[n] = bool(terminated)
+            self.truncated[n] = bool(truncated)
+            self.row_env[n] = 0
+            self.row_step[n] = self.n_steps
+            self.n_steps += 1
         actions = self.actions
         if actions is None:
             a = np.asarray(action)
@@ -145,12 +234,37 @@ class PendingPairs:
         if n + 1 >= self.flush_every:
             self._drain(keep_current=False)
 
-    def flush(self) -> None:
-        """Credit the complete pairs now; the current observations stay."""
-        self._drain(keep_current=True)
+    def flush(self, cut: bool = False) -> None:
+        """Credit the complete pairs now; the current observations stay. With outcome crediting
+        the pairs whose return is not known yet keep waiting, unless ``cut``: then they are
+        credited too, with their return so far."""
+        self._drain(keep_current=True, cut=cut)
 
-    def _drain(self, keep_current: bool) -> None:
+    def end_episode(self, envs: Any = None) -> None:
+        """The episodes of ``envs`` (env indices; ``None``: all) ended without the env saying so
+        (a reset by hand in the middle of one): their pairs' returns stop at their last step.
+        A no-op for frequency crediting."""
+        if not self.outcome:
+            return
+        assert self.returns is not None
+        chosen = self._envs if envs is None else np.unique(np.asarray(envs, dtype=np.int64))
         n = self.n
+        gone = []
+        for env in chosen.tolist():
+            rows = np.flatnonzero(self.row_env[:n] == env)
+            if len(rows):  # its last step in the batch ends the episode, unless it already did
+                last = rows[-1]
+                self.truncated[last] |= not self.terminated[last]
+            else:
+                gone.append(env)
+        if gone:
+            self._credit_released(self.returns.cut(np.array(gone, dtype=np.int64)))
+
+    def _drain(self, keep_current: bool, cut: bool = False) -> None:
+        n = self.n
+        if self.outcome:
+            self._drain_outcome(n, keep_current, cut)
+            return
         if not n:
             return
         assert self.z is not None and self.actions is not None
@@ -166,6 +280,49 @@ class PendingPairs:
                 width = self.width
                 self.z[:width] = self.z[n : n + width]
                 self.k[:width] = self.k[n : n + width]
+
+    def _drain_outcome(self, n: int, keep_current: bool, cut: bool) -> None:
+        """The batch into :attr:`returns` in one ``push_block``; credit what it releases."""
+        assert self.returns is not None
+        released = []
+        if n:
+            assert self.z is not None and self.actions is not None
+            steps = self.n_steps
+            self.n = 0
+            self.n_steps = 0
+            try:
+                z, k = self._encode_raw(n) if self.raw else (self.z[:n], self.k[:n])
+                t, e = self.row_step[:n], self.row_env[:n]
+                shape = (steps, self.width)
+                rewards = np.zeros(shape)
+                terminated = np.zeros(shape, dtype=bool)
+                truncated = np.zeros(shape, dtype=bool)
+                active = np.zeros(shape, dtype=bool)
+                rewards[t, e] = self.rewards[:n]
+                terminated[t, e] = self.terminated[:n]
+                truncated[t, e] = self.truncated[:n]
+                active[t, e] = True
+                payload = {}
+                for name, rows in (("z", z), ("k", k), ("a", self.actions[:n])):
+                    block = np.zeros((*shape, *rows.shape[1:]), dtype=rows.dtype)
+                    block[t, e] = rows
+                    payload[name] = block
+                released.append(
+                    self.returns.push_block(rewards, terminated, truncated, active, payload)
+                )
+            finally:
+                if keep_current:
+                    width = self.width
+                    self.z[:width] = self.z[n : n + width]
+                    self.k[:width] = self.k[n : n + width]
+        if cut:
+            released.append(self.returns.cut())
+        for out in released:
+            self._credit_released(out)
+
+    def _credit_released(self, out: Released) -> None:
+        if len(out.returns):
+            self.store.credit(out.payload["z"], out.payload["a"], out.payload["k"], out.returns)
 
     def _encode_raw(self, n: int) -> tuple[np.ndarray, np.ndarray]:
         assert self.z is not None
@@ -209,6 +366,16 @@ class PendingPairs:
             state["k"] = self.k[: n + width].copy()
         if self.actions is not None:
             state["actions"] = self.actions[:n].copy()
+        if self.returns is not None:  # outcome crediting: the rows' steps, and what waits
+            state["outcome"] = {
+                "rewards": self.rewards[:n].copy(),
+                "terminated": self.terminated[:n].copy(),
+                "truncated": self.truncated[:n].copy(),
+                "row_env": self.row_env[:n].copy(),
+                "row_step": self.row_step[:n].copy(),
+                "n_steps": self.n_steps,
+                "returns": self.returns.state_dict(),
+            }
         return state
 
     def load_state_dict(self, state: Mapping[str, Any]) -> None:
@@ -248,6 +415,7 @@ class PendingPairs:
             self.store.check_actions(actions, n)
         elif n:
             raise ValueError(f"pending pairs' n is {n} but there are no actions")
+        outcome = self._checked_outcome(state, n)
         capacity = self.flush_every + self.width
         if z is not None and k is not None:
             self.z = np.empty((capacity, *z.shape[1:]), z.dtype)
@@ -263,6 +431,53 @@ class PendingPairs:
         else:
             self.actions = None
         self.n = n
+        if outcome is not None:
+            returns, rows_state = outcome
+            assert self.returns is not None
+            self.returns = returns
+            for key in ("rewards", "terminated", "truncated", "row_env", "row_step"):
+                getattr(self, key)[:n] = rows_state[key]
+            self.n_steps = rows_state["n_steps"]
+
+    def _checked_outcome(self, state: Mapping[str, Any], n: int) -> Any:
+        """The outcome part of a state, checked: ``(PendingReturns, rows)`` or ``None``."""
+        if not self.outcome:
+            if "outcome" in state:
+                raise ValueError("pending pairs of outcome crediting do not fit a frequency store")
+            return None
+        saved = state.get("outcome")
+        if not isinstance(saved, Mapping):
+            raise ValueError("pending pairs lack their outcome state (rewards and returns)")
+        assert self.returns is not None
+        try:
+            rows = {
+                "rewards": np.asarray(saved["rewards"], dtype=np.float64),
+                "terminated": np.asarray(saved["terminated"]),
+                "truncated": np.asarray(saved["truncated"]),
+                "row_env": np.asarray(saved["row_env"]),
+                "row_step": np.asarray(saved["row_step"]),
+                "n_steps": saved["n_steps"],
+            }
+        except KeyError as exc:
+            raise ValueError(f"pending pairs' outcome state lacks {exc}") from exc
+        steps = rows["n_steps"]
+        if isinstance(steps, bool) or not isinstance(steps, numbers.Integral) or steps < 0:
+            raise ValueError(f"pending pairs' n_steps must be an integer >= 0, got {steps!r}")
+        for key in ("rewards", "terminated", "truncated", "row_env", "row_step"):
+            if rows[key].shape != (n,):
+                raise ValueError(f"pending pairs' outcome {key} must be ({n},)")
+        if not np.isfinite(rows["rewards"]).all():
+            raise ValueError("pending pairs' rewards hold NaN or inf")
+        for key in ("row_env", "row_step"):
+            if rows[key].dtype.kind not in "iu":
+                raise ValueError(f"pending pairs' outcome {key} must be integers")
+        if n and (rows["row_env"].max() >= self.width or rows["row_env"].min() < 0):
+            raise ValueError("pending pairs' outcome row_env is out of range")
+        if n and (rows["row_step"].max() >= steps or rows["row_step"].min() < 0):
+            raise ValueError("pending pairs' outcome row_step is out of range")
+        returns = PendingReturns(self.width, self.returns.horizon, self.returns.gamma)
+        returns.load_state_dict(saved["returns"])
+        return returns, rows
 
 
 def __getattr__(name: str) -> Any:

@@ -34,6 +34,7 @@ from cbd_wrappers.features import (
     batch_one,
     make_featurizer,
 )
+from cbd_wrappers.outcome import OutcomeCredit
 from cbd_wrappers.threads import DEFAULT_THREADS, ThreadLimit
 
 FORMAT = "cbd-rl/belief-store"
@@ -44,6 +45,17 @@ _READABLE_VERSIONS = (2,)
 # The ablations of the fair trial (benchmarks/PROTOCOL.md), each a store class of
 # cbd_wrappers.ablations; "none" is CBD itself.
 ABLATIONS = ("none", "uniform_prior", "shuffled_categories")
+# How executed pairs are credited to the beliefs (Alg. 1 l. 11): counted (Prop. 4.6), or weighted
+# by their outcome (cbd_wrappers.outcome).
+BELIEF_CREDITS = ("frequency", "outcome")
+# The outcome-crediting settings and their defaults (see OutcomeCredit and PendingReturns).
+CREDIT_DEFAULTS: dict[str, Any] = {
+    "credit_gamma": 0.99,
+    "credit_horizon": 100,
+    "credit_rate": 0.01,
+    "credit_temperature": 1.0,
+    "credit_max_weight": 20.0,
+}
 # Header entries of a store file that are not part of its state_dict.
 _FILE_ONLY = ("format", "version", "config", "observation_space", "action_space")
 # Index tensors that Tensor.index_select takes (an unsigned numpy batch becomes another dtype).
@@ -135,7 +147,20 @@ class BeliefStore:
         prior_count: float = 1.0,
         threads: int | None = DEFAULT_THREADS,
         ablation: str | None = None,
+        belief_credit: str = "frequency",
+        credit_gamma: float = 0.99,
+        credit_horizon: int = 100,
+        credit_rate: float = 0.01,
+        credit_temperature: float = 1.0,
+        credit_max_weight: float = 20.0,
     ) -> None:
+        credit = {
+            "credit_gamma": credit_gamma,
+            "credit_horizon": credit_horizon,
+            "credit_rate": credit_rate,
+            "credit_temperature": credit_temperature,
+            "credit_max_weight": credit_max_weight,
+        }
         self.check_settings(
             n_categories=n_categories,
             warmup=warmup,
@@ -147,6 +172,8 @@ class BeliefStore:
             prior_count=prior_count,
             threads=threads,
             ablation=self.ablation if ablation is None else ablation,
+            belief_credit=belief_credit,
+            **credit,
         )
         if ablation is not None and ablation.replace("-", "_") != self.ablation:
             raise ValueError(
@@ -170,6 +197,28 @@ class BeliefStore:
         }
         if self.ablation != "none":  # default stores write the files they always wrote
             self._config["ablation"] = self.ablation
+        self.belief_credit = str(belief_credit)
+        self.outcome: OutcomeCredit | None = None
+        """The per-category return baselines of outcome crediting (``None``: frequency)."""
+        if self.belief_credit == "outcome":  # a frequency store writes the files it always wrote
+            self._config["belief_credit"] = self.belief_credit
+            self._config["credit_gamma"] = float(credit_gamma)
+            self._config["credit_horizon"] = int(credit_horizon)
+            self._config["credit_rate"] = float(credit_rate)
+            self._config["credit_temperature"] = float(credit_temperature)
+            self._config["credit_max_weight"] = float(credit_max_weight)
+            self.outcome = OutcomeCredit(
+                self.n_categories,
+                rate=credit_rate,
+                temperature=credit_temperature,
+                w_min=0.0,
+                w_max=credit_max_weight,
+            )
+        self.credit_gamma = float(credit_gamma)
+        self.credit_horizon = int(credit_horizon)
+        # Returns of the pairs the categoriser holds before its first fit (outcome crediting):
+        # their weights need their categories, known at the fit.
+        self._held_returns: list[np.ndarray] = []
         self._threads = ThreadLimit(threads)
         self.actions = ActionMap(action_space)
         self.discrete = self.actions.discrete
@@ -236,6 +285,12 @@ class BeliefStore:
         prior_count: Any = 1.0,
         threads: Any = 1,
         ablation: Any = "none",
+        belief_credit: Any = "frequency",
+        credit_gamma: Any = 0.99,
+        credit_horizon: Any = 100,
+        credit_rate: Any = 0.01,
+        credit_temperature: Any = 1.0,
+        credit_max_weight: Any = 20.0,
         names: Mapping[str, str] | None = None,
     ) -> None:
         """Raise ``ValueError`` unless every setting is one the store accepts; change nothing.
@@ -250,7 +305,12 @@ class BeliefStore:
         observation per category for its first fit) and ``refit_every >= 1``; ``alpha0``,
         ``prior_var``, ``var_floor`` and ``prior_count`` are finite and > 0; ``decay`` is in
         (0, 1]; ``threads`` is ``None`` or an integer >= 1; ``ablation`` is one of
-        :data:`ABLATIONS` (hyphens may replace the underscores).
+        :data:`ABLATIONS` (hyphens may replace the underscores); ``belief_credit`` is one of
+        :data:`BELIEF_CREDITS`. Outcome crediting's settings: ``credit_gamma`` in [0, 1],
+        ``credit_horizon`` an integer >= 1, ``credit_rate`` in (0, 1], ``credit_temperature``
+        > 0 (``math.inf``: every weight 1, the frequency belief), ``credit_max_weight`` finite
+        and >= 1; with ``belief_credit="frequency"`` they must keep their defaults (a setting
+        that would do nothing is refused, not ignored).
 
         Example:
             >>> BeliefStore.check_settings(n_categories=16, warmup=1_000, refit_every=10_000,
@@ -309,6 +369,44 @@ class BeliefStore:
             raise ValueError(
                 f"{name('ablation')} must be one of {choices} (hyphens allowed), got {ablation!r}"
             )
+        if belief_credit not in BELIEF_CREDITS:
+            choices = ", ".join(BELIEF_CREDITS)
+            raise ValueError(
+                f"{name('belief_credit')} must be one of {choices}, got {belief_credit!r}"
+            )
+        credit = {
+            "credit_gamma": credit_gamma,
+            "credit_horizon": credit_horizon,
+            "credit_rate": credit_rate,
+            "credit_temperature": credit_temperature,
+            "credit_max_weight": credit_max_weight,
+        }
+        g = real("credit_gamma", credit_gamma)
+        if not 0.0 <= g <= 1.0:
+            raise ValueError(f"{name('credit_gamma')} must be in [0, 1], got {credit_gamma!r}")
+        if integer("credit_horizon", credit_horizon) < 1:
+            raise ValueError(f"{name('credit_horizon')} must be >= 1, got {credit_horizon}")
+        rate = real("credit_rate", credit_rate)
+        if not 0.0 < rate <= 1.0:
+            raise ValueError(f"{name('credit_rate')} must be in (0, 1], got {credit_rate!r}")
+        if not real("credit_temperature", credit_temperature) > 0.0:
+            raise ValueError(
+                f"{name('credit_temperature')} must be > 0 (inf: every weight 1), "
+                f"got {credit_temperature!r}"
+            )
+        w = real("credit_max_weight", credit_max_weight)
+        if not (math.isfinite(w) and w >= 1.0):
+            raise ValueError(
+                f"{name('credit_max_weight')} must be finite and >= 1 (1 is the weight of a "
+                f"pair at its category's baseline), got {credit_max_weight!r}"
+            )
+        if belief_credit == "frequency":
+            for key, value in credit.items():
+                if value != CREDIT_DEFAULTS[key]:
+                    raise ValueError(
+                        f"{name(key)} applies to outcome crediting only: set "
+                        f"{name('belief_credit')} to outcome, or leave {name(key)} out"
+                    )
 
     # ------------------------------------------------------------------ properties
     @property
@@ -349,7 +447,8 @@ class BeliefStore:
 
     def flush(self) -> None:
         """Credit the pairs still waiting in the batches of attached wrappers now (see
-        :meth:`attach`), e.g. before :meth:`save` or reading counts mid-run.
+        :meth:`attach`), e.g. before :meth:`save` or reading counts mid-run. With outcome
+        crediting, pairs whose return is not known yet keep waiting (see :class:`PendingPairs`).
 
         Example:
             >>> import gymnasium as gym
@@ -367,9 +466,15 @@ class BeliefStore:
         """Stop learning: ``observe`` becomes a no-op; lookups keep working.
 
         The pairs still waiting in the batches of attached wrappers are credited first: they were
-        executed while the store was learning.
+        executed while the store was learning. With outcome crediting that includes the pairs
+        still waiting for their return, credited with their return so far (cut): nothing is
+        credited while frozen, and the episodes they belong to do not go on learning.
         """
-        self.flush()
+        if self.outcome is None:
+            self.flush()
+        else:
+            for feeder in list(self._feeders):
+                feeder.flush(cut=True)
         self.frozen = True
 
     def unfreeze(self) -> None:
@@ -422,43 +527,105 @@ class BeliefStore:
         """The category of one unbatched observation: ``categorize(obs[None])[0]``."""
         return max(self.encode_one(obs)[1], 0)
 
-    def observe(self, obs: Any, actions: Any) -> None:
-        """Credit a batch of executed (observation, action) pairs to their categories."""
+    def observe(self, obs: Any, actions: Any, returns: Any = None) -> None:
+        """Credit a batch of executed (observation, action) pairs to their categories.
+
+        ``returns`` (B,): each pair's discounted return-to-go, which outcome crediting
+        (``belief_credit="outcome"``) needs and frequency crediting refuses (see :meth:`credit`).
+        """
         if self.frozen:
             return
         if self._structured:  # flattening validates every leaf: done once, before the actions
             z = self.ccf.featurizer.pre(obs)
             internal = self.actions.internal(self.check_actions(actions, len(z)))
+            g = self._check_returns(returns, len(z))
             k = self.ccf.assign_pre(z)
         else:
             n = self._check_layout(obs)
             internal = self.actions.internal(self.check_actions(actions, n))
+            g = self._check_returns(returns, n)
             z, k = self.ccf.encode(obs)  # the last check (finite values) before any state changes
-        self._credit(z, internal, self._reported(k))
+        self._credit(z, internal, self._reported(k), g)
 
-    def credit(self, z: np.ndarray, actions: np.ndarray, categories: np.ndarray) -> None:
+    def credit(
+        self, z: np.ndarray, actions: np.ndarray, categories: np.ndarray, returns: Any = None
+    ) -> None:
         """Credit pairs whose observations :meth:`encode` gave ``(z, categories)`` and whose
         executed ``actions`` (env space, a batch) were already validated, e.g. by
         :meth:`check_action` before the env stepped. Nothing is validated or categorised again:
-        the category learnt from is the one :meth:`encode` reported."""
+        the category learnt from is the one :meth:`encode` reported.
+
+        ``returns`` (B,) finite: each pair's discounted return-to-go G, for outcome crediting,
+        which weighs pair i by :class:`~cbd_wrappers.outcome.OutcomeCredit`'s
+        ``exp((G_i − m_k)/(s·τ))`` (clipped) against its category's running baseline m_k; a
+        store that credits by frequency refuses them, and one that credits by outcome refuses
+        to run without them (``ValueError``, nothing changed). A frozen store credits nothing.
+        """
         if self.frozen:
             return
-        self._credit(z, self.actions.internal_unchecked(actions), categories)
+        g = self._check_returns(returns, len(categories))
+        self._credit(z, self.actions.internal_unchecked(actions), categories, g)
+
+    def _check_returns(self, returns: Any, n: int) -> np.ndarray | None:
+        """The returns of n pairs as (n,) float64 (``None`` for frequency crediting)."""
+        if self.outcome is None:
+            if returns is not None:
+                raise ValueError(
+                    "returns were given to a store that credits by frequency: build it with "
+                    'belief_credit="outcome" to weigh pairs by their returns'
+                )
+            return None
+        if returns is None:
+            raise ValueError(
+                'belief_credit="outcome" weighs each pair by its return: pass returns= (the '
+                "wrappers and PendingPairs pass them, given each step's rewards, terminated "
+                "and truncated)"
+            )
+        g = np.asarray(returns, dtype=np.float64)
+        if g.shape != (n,):
+            raise ValueError(f"returns must have one value per pair, ({n},), got {g.shape}")
+        if not np.isfinite(g).all():
+            raise ValueError("returns must be finite (no NaN or inf)")
+        return g
 
     def _reported(self, k: np.ndarray) -> np.ndarray:
         """The categories reported for rows that k-means assigned ``k``: those same ones here
         (an ablation may report others; they are then the ones credited)."""
         return k
 
-    def _credit(self, z: np.ndarray, internal: np.ndarray, k: np.ndarray) -> None:
+    def _credit(
+        self, z: np.ndarray, internal: np.ndarray, k: np.ndarray, returns: np.ndarray | None = None
+    ) -> None:
         credited, actions = self.ccf.credit(z, k, internal)
-        self._learn(credited, actions)
+        self._learn(credited, actions, self._credited_returns(returns, len(credited)))
 
-    def _learn(self, credited: np.ndarray, actions: Any) -> None:
-        """Update the beliefs with the pairs the categoriser credited now."""
+    def _credited_returns(self, returns: np.ndarray | None, n_credited: int) -> np.ndarray | None:
+        """The returns of the ``n_credited`` pairs the categoriser credited now: ``returns``
+        themselves, or (before and at its first fit) those it held, in its order."""
+        if returns is None:
+            return None
+        if n_credited == len(returns) and not self._held_returns:
+            return returns
+        self._held_returns.append(np.array(returns, dtype=np.float64))
+        if not n_credited:
+            return np.zeros(0)
+        held = np.concatenate(self._held_returns)
+        self._held_returns = []
+        if len(held) != n_credited:  # the categoriser and the store disagree: a bug, not input
+            raise AssertionError(f"{n_credited} pairs credited, {len(held)} returns held")
+        return held
+
+    def _learn(self, credited: np.ndarray, actions: Any, returns: np.ndarray | None = None) -> None:
+        """Update the beliefs with the pairs the categoriser credited now (weighted by their
+        outcome when ``returns`` are given)."""
         if len(credited):
             with self._threads.scope(len(credited) * self.n_categories * actions[0].size):
-                self.belief.update(credited, actions)
+                if returns is None:
+                    self.belief.update(credited, actions)
+                else:
+                    assert self.outcome is not None
+                    weights = self.outcome.credit(credited, returns)
+                    self.belief.update(credited, actions, weights=weights)
             self._torch_cache.clear()
 
     def _table(self) -> Any:
@@ -520,6 +687,53 @@ class BeliefStore:
         if isinstance(table, tuple):
             return table[0][idx], table[1][idx]
         return table[idx]
+
+    def evidence(self, categories: Any) -> np.ndarray:
+        """(B,) float64 evidence n_k behind the belief of each category: the (weighted,
+        forgotten) number of pairs credited to it, the ``n_k`` of evidence fusion
+        (:func:`~cbd_wrappers.preference.fuse_beta`). The (K,) table is cached until the next
+        belief update, like the prior's. An ablation's evidence is its learnt belief's.
+
+        Example:
+            >>> import gymnasium as gym
+            >>> from cbd_wrappers.preference import fuse_beta
+            >>> env = gym.make("CartPole-v1")
+            >>> store = BeliefStore(env.observation_space, env.action_space, n_categories=1,
+            ...                     warmup=1)
+            >>> store.observe(np.zeros((10, 4)), np.zeros(10, np.int64))
+            >>> n = store.evidence(np.array([0]))
+            >>> n.tolist(), fuse_beta(0.5, n, "evidence", n0=10.0).tolist()
+            ([10.0], [0.25])
+        """
+        return self._evidence_table()[self._check_categories(categories)]
+
+    def _evidence_table(self) -> np.ndarray:
+        table = self._torch_cache.get("evidence")
+        if table is None:
+            table = self._torch_cache["evidence"] = self.belief.evidence()
+        return table
+
+    def evidence_torch(
+        self,
+        categories: Any,
+        device: str | torch.device = "cpu",
+        dtype: torch.dtype = torch.float32,
+    ) -> torch.Tensor:
+        """:meth:`evidence` as a (B,) tensor on ``device`` (float32 by default, the dtype of the
+        priors); ``categories`` may be a tensor already there. The table moves to the device once
+        per belief update, as :meth:`prior_torch`'s does."""
+        device = torch.device(device)
+        key = f"evidence:{device}:{dtype}"
+        table = self._torch_cache.get(key)
+        if table is None:
+            host = torch.as_tensor(self._evidence_table(), dtype=dtype)
+            table = self._torch_cache[key] = host.to(device)
+        if isinstance(categories, torch.Tensor):
+            if categories.dtype not in _INDEX_DTYPES:
+                raise ValueError(f"categories must be an integer tensor, got {categories.dtype}")
+            return table[categories.to(device=device, dtype=torch.int64)]
+        idx = torch.as_tensor(self._check_categories(categories), device=device)
+        return table.index_select(0, idx.to(torch.int64))
 
     def prior_entropy(self, categories: Any) -> np.ndarray:
         """(B,) entropy of each prior (nats; differential entropy for Gaussians)."""
@@ -662,6 +876,10 @@ class BeliefStore:
         held = self.ccf.pending_payload()
         if held is not None:
             state["pending_actions"] = held
+        if self.outcome is not None:
+            state.update(_prefixed("outcome.", self.outcome.state_dict()))
+            if self._held_returns:
+                state["pending_returns"] = np.concatenate(self._held_returns)
         return state
 
     def load_state_dict(self, state: Mapping[str, Any]) -> None:
@@ -716,8 +934,22 @@ class BeliefStore:
         held = state.get("pending_actions")
         if ("pending" in ccf_state) != (held is not None):
             raise ValueError("the held warm-up rows and their actions disagree")
+        returns = None
+        if self.outcome is not None:
+            returns = state.get("pending_returns")
+            n_held = len(ccf_state["pending"]) if "pending" in ccf_state else 0
+            if n_held and (returns is None or np.shape(returns) != (n_held,)):
+                raise ValueError(
+                    f"the {n_held} held warm-up rows need their returns (pending_returns)"
+                )
+            if returns is not None:
+                returns = np.array(returns, dtype=np.float64)
+                if not np.isfinite(returns).all():
+                    raise ValueError("the held rows' returns hold NaN or inf")
+            self.outcome.load_state_dict(_unprefix(state, "outcome."))
         self.ccf.load_state_dict(ccf_state, held)
         self.belief.load_state_dict(_unprefix(state, "belief."))
+        self._held_returns = [] if returns is None or not len(returns) else [returns]
         self.frozen = bool(state["frozen"])
         self._torch_cache.clear()
 
@@ -849,6 +1081,8 @@ class BeliefStore:
             var_floor=config["var_floor"],
             prior_count=config.get("prior_count", 1.0),
             ablation=config.get("ablation", "none"),
+            belief_credit=config.get("belief_credit", "frequency"),
+            **{k: config[k] for k in CREDIT_DEFAULTS if k in config},
         )
         # The store was built from the file's settings (a file older than prior_count lacks it).
         state: dict[str, Any] = {
@@ -955,7 +1189,8 @@ def _without_features(state: dict[str, Any]) -> dict[str, Any]:
     out = {
         key: value
         for key, value in state.items()
-        if key not in ("ccf.ring", "ccf.ring_k", "ccf.pending", "pending_actions")
+        if key
+        not in ("ccf.ring", "ccf.ring_k", "ccf.pending", "pending_actions", "pending_returns")
     }
     held = len(state["ccf.pending"]) if "ccf.pending" in state else 0
     out["ccf.n_seen"] = np.array(int(state["ccf.n_seen"]) - held)

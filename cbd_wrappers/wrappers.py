@@ -14,6 +14,7 @@ from gymnasium.vector import AutoresetMode, VectorEnv, VectorWrapper
 
 from cbd_wrappers.features import take_rows
 from cbd_wrappers.pair_rows import PendingPairs
+from cbd_wrappers.preference import EVIDENCE_N0, FUSIONS, evidence_beta
 from cbd_wrappers.schedules import ConstantSchedule, Schedule, as_schedule
 from cbd_wrappers.store import BeliefStore
 
@@ -141,6 +142,17 @@ def _wrapper_state(state: Any, keys: tuple[str, ...]) -> Mapping[str, Any]:
     return state
 
 
+def _check_fusion(fusion: Any, n0: Any) -> tuple[str, float]:
+    """The wrappers' ``fusion`` and ``fusion_n0``; ``ValueError`` for others."""
+    if fusion not in FUSIONS:
+        raise ValueError(f"fusion must be one of {FUSIONS}, got {fusion!r}")
+    if isinstance(n0, bool) or not isinstance(n0, numbers.Real) or not 0 < float(n0) < math.inf:
+        raise ValueError(f"fusion_n0 must be a finite number > 0, got {n0!r}")
+    if fusion == "fixed" and float(n0) != EVIDENCE_N0:
+        raise ValueError('fusion_n0 applies to fusion="evidence" only')
+    return str(fusion), float(n0)
+
+
 def _warn_blending(wrapper: Any, reads_executed_action: bool) -> None:
     """The warning of a blending wrapper whose learner may not read the executed action."""
     if wrapper.blend_actions and not reads_executed_action:
@@ -180,6 +192,16 @@ class CBDBeliefWrapper(_DeprecatedReport, gym.Wrapper, gym.utils.RecordConstruct
       and categorised in one call when their pairs are credited. The store learns the same
       categories and beliefs; a bad observation raises at that credit instead of at its step.
       Array observations only, and no ``blend_actions`` (it needs each step's category).
+    * ``fusion="evidence"`` (default ``"fixed"``, eq. 7's β_t): the β of each step is its
+      category's β_k = β_t·n_k/(n_k + ``fusion_n0``)
+      (:func:`~cbd_wrappers.preference.evidence_beta`, n_k = ``store.evidence``), both in the
+      ``blend_actions`` draw and in ``info["cbd"]["beta"]``. Gaussian beliefs' precision-weighted
+      product (``gaussian_preference(..., blend="precision")``) is a learner's blend of two
+      densities, π's and P_k's: a wrapper only ever draws from the mixture, so it has none.
+    * Outcome crediting (a store with ``belief_credit="outcome"``): the step's reward,
+      ``terminated`` and ``truncated`` go with each pair, which is credited once its
+      ``credit_horizon``-step return is known or its episode ends (see :class:`PendingPairs`);
+      a ``reset`` in the middle of an episode ends it there.
 
     The store is the public attribute ``store``. It is built from the env's spaces (with
     ``store_kwargs``) when none is passed, and may be shared by several wrappers and a learner.
@@ -210,6 +232,8 @@ class CBDBeliefWrapper(_DeprecatedReport, gym.Wrapper, gym.utils.RecordConstruct
         cbd_info: bool = True,
         *,
         reads_executed_action: bool = False,
+        fusion: str = "fixed",
+        fusion_n0: float = EVIDENCE_N0,
         report: bool | None = None,
         **store_kwargs: Any,
     ) -> None:
@@ -222,12 +246,15 @@ class CBDBeliefWrapper(_DeprecatedReport, gym.Wrapper, gym.utils.RecordConstruct
             flush_every=flush_every,
             cbd_info=cbd_info if report is None else report,
             reads_executed_action=reads_executed_action,
+            fusion=fusion,
+            fusion_n0=fusion_n0,
             **store_kwargs,
         )
         gym.Wrapper.__init__(self, env)
         if store is not None and store_kwargs:
             raise TypeError(f"pass either a store or store options, not both: {list(store_kwargs)}")
         beta = _check_beta(beta)
+        self.fusion, self.fusion_n0 = _check_fusion(fusion, fusion_n0)
         self.store = store or BeliefStore(env.observation_space, env.action_space, **store_kwargs)
         self.beta_schedule = beta if callable(beta) else as_schedule(beta)
         # A constant β is read once instead of on every step.
@@ -260,12 +287,21 @@ class CBDBeliefWrapper(_DeprecatedReport, gym.Wrapper, gym.utils.RecordConstruct
         self.flush()
         super().close()
 
+    def _beta_at(self, beta: float, category: int) -> float:
+        """The β of a step in ``category``: β_t itself, or its evidence-fused β_k."""
+        if self.fusion == "fixed":
+            return beta
+        evidence = self.store.evidence(np.array([category]))
+        return float(evidence_beta(beta, evidence, self.fusion_n0)[0])
+
     def reset(
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
     ) -> tuple[Any, dict[str, Any]]:
         obs, info = self.env.reset(seed=seed, options=options)
         if seed is not None:
             self._rng = _make_rng(seed)
+        if self._has_obs:  # an episode in progress ends here (outcome crediting)
+            self._rows.end_episode()
         if not self.cbd_info:
             self._rows.put_raw(obs, batched=False)
             self._has_obs = True
@@ -276,7 +312,7 @@ class CBDBeliefWrapper(_DeprecatedReport, gym.Wrapper, gym.utils.RecordConstruct
         info["cbd"] = {
             "category": self._category,
             "prior": self.store.prior_of(self._category),
-            "beta": self.beta,
+            "beta": self._beta_at(self.beta, self._category),
             "action": None,
             "blended": False,
         }
@@ -287,7 +323,7 @@ class CBDBeliefWrapper(_DeprecatedReport, gym.Wrapper, gym.utils.RecordConstruct
             raise gym.error.ResetNeeded("call reset() before step()")
         blended, executed = False, action
         if self.blend_actions:
-            beta = self.beta
+            beta = self._beta_at(self.beta, self._category)
             if beta > 0.0 and self._rng.random() < beta:
                 executed = self.store.sample(np.array([self._category]), self._rng)[0]
                 blended = True
@@ -298,7 +334,8 @@ class CBDBeliefWrapper(_DeprecatedReport, gym.Wrapper, gym.utils.RecordConstruct
         obs, reward, terminated, truncated, info = self.env.step(executed)
         rows = self._rows
         if not store.frozen:
-            rows.act_one(executed)  # completes the pair of the previous observation
+            # completes the pair of the previous observation (the reward etc.: outcome crediting)
+            rows.act_one(executed, reward, terminated, truncated)
             self.num_steps += 1
         if not self.cbd_info:
             self._rows.put_raw(obs, batched=False)
@@ -309,10 +346,12 @@ class CBDBeliefWrapper(_DeprecatedReport, gym.Wrapper, gym.utils.RecordConstruct
             category = 0
         self._category = category
         beta = self._constant_beta
+        if beta is None:
+            beta = self.beta_schedule(self.num_steps)
         info["cbd"] = {
             "category": category,
             "prior": store._prior_row(category),
-            "beta": self.beta_schedule(self.num_steps) if beta is None else beta,
+            "beta": beta if self.fusion == "fixed" else self._beta_at(beta, category),
             "action": executed,
             "blended": blended,
         }
@@ -382,6 +421,9 @@ class CBDBeliefVectorWrapper(_DeprecatedReport, VectorWrapper):
       (N, ...) arrays), and a custom ``featurizer`` receives exactly that batch.
     * Pairs are credited in batches of at least ``flush_every`` (see :meth:`flush`).
     * β advances by the number of credited env steps, like CleanRL's ``global_step``.
+    * ``fusion="evidence"``: each env's β is its category's β_k (in the ``blend_actions`` draw
+      and in ``info["cbd"]["beta"]``), as for :class:`CBDBeliefWrapper`; so is outcome
+      crediting, where a reset step of ``NEXT_STEP`` is no pair and its reward is no one's.
     * The store lives in this (main) process, so ``AsyncVectorEnv`` works as well as
       ``SyncVectorEnv``.
 
@@ -406,6 +448,8 @@ class CBDBeliefVectorWrapper(_DeprecatedReport, VectorWrapper):
         cbd_info: bool = True,
         *,
         reads_executed_action: bool = False,
+        fusion: str = "fixed",
+        fusion_n0: float = EVIDENCE_N0,
         report: bool | None = None,
         **store_kwargs: Any,
     ) -> None:
@@ -413,6 +457,7 @@ class CBDBeliefVectorWrapper(_DeprecatedReport, VectorWrapper):
         if store is not None and store_kwargs:
             raise TypeError(f"pass either a store or store options, not both: {list(store_kwargs)}")
         beta = _check_beta(beta)
+        self.fusion, self.fusion_n0 = _check_fusion(fusion, fusion_n0)
         self.store = store or BeliefStore(
             env.single_observation_space, env.single_action_space, **store_kwargs
         )
@@ -462,6 +507,14 @@ class CBDBeliefVectorWrapper(_DeprecatedReport, VectorWrapper):
         self.flush()
         super().close(**kwargs)
 
+    def _betas(self, beta: float, categories: np.ndarray) -> np.ndarray:
+        """(N,) β of each env's step: β_t, or each category's evidence-fused β_k."""
+        if self.fusion == "fixed":
+            # np.full(N, beta) without np.full's Python layer (the same dtype: that of beta).
+            return np.array([beta]) if self._one else np.full(self.num_envs, beta)
+        evidence = self.store.evidence(categories)
+        return np.asarray(evidence_beta(beta, evidence, self.fusion_n0))
+
     def reset(
         self, *, seed: int | list[int] | None = None, options: dict[str, Any] | None = None
     ) -> tuple[Any, dict[str, Any]]:
@@ -469,6 +522,8 @@ class CBDBeliefVectorWrapper(_DeprecatedReport, VectorWrapper):
         if seed is not None:
             self._rng = _make_rng(seed if isinstance(seed, int) else int(seed[0]))
         mask = None if options is None else options.get("reset_mask")
+        if self._has_obs:  # episodes in progress end here (outcome crediting)
+            self._rows.end_episode(None if mask is None else np.flatnonzero(mask))
         if not self.cbd_info:
             if mask is None or not self._has_obs:
                 self._rows.put_raw(obs, batched=True)
@@ -511,7 +566,8 @@ class CBDBeliefVectorWrapper(_DeprecatedReport, VectorWrapper):
         blended = self._all_false.copy()
         beta = self.beta
         if self.blend_actions and beta > 0.0:
-            blended = (self._rng.random(n_envs) < beta) & ~self._resetting
+            betas = beta if self.fusion == "fixed" else self._betas(beta, self._categories)
+            blended = (self._rng.random(n_envs) < betas) & ~self._resetting
             if blended.any():
                 executed[blended] = self.store.sample(self._categories[blended], self._rng)
         credited = ~self._resetting if self._next_step else self._all_true.copy()
@@ -603,12 +659,14 @@ class CBDBeliefVectorWrapper(_DeprecatedReport, VectorWrapper):
         if not store.frozen:
             if self._one:
                 if credited is None or credited[0]:
-                    rows.act_one(executed[0])  # act() of the batch of one, without its bookkeeping
+                    # act() of the batch of one, without its bookkeeping
+                    rows.act_one(executed[0], reward[0], terminated[0], truncated[0])
                     self.num_steps += 1
             else:
                 n_credited = n_envs if credited is None else int(credited.sum())
                 if n_credited:
-                    rows.act(executed, None if n_credited == n_envs else credited)
+                    mask = None if n_credited == n_envs else credited
+                    rows.act(executed, mask, reward, terminated, truncated)
                     self.num_steps += n_credited
         if self._next_step:
             self._resetting = np.logical_or(terminated, truncated)
@@ -623,9 +681,7 @@ class CBDBeliefVectorWrapper(_DeprecatedReport, VectorWrapper):
         store = self.store
         # A gather (fresh arrays); the categories are the store's own, in range: not checked.
         prior = store._prior_unchecked(categories)
-        beta = self.beta
-        # np.full(1, beta) without np.full's Python layer (the same dtype: that of beta).
-        betas = np.array([beta]) if self._one else np.full(self.num_envs, beta)
+        betas = self._betas(self.beta, categories)
         ones = self._all_true
         # Written out as literals (the keys in their documented order, then their masks): the
         # dict is built every step, and a loop over its keys costs more than the arrays.
