@@ -46,7 +46,12 @@ import cbd_wrappers.envs  # noqa: F401 (registers the cbd/MetaDrive-* ids, no Me
 from cbd_wrappers import make_schedule, reported_categories
 from cbd_wrappers.envs import one_instance_per_process
 from cbd_wrappers.features import is_image_space
-from cbd_wrappers.preference import discrete_preference, mixture_probs, sample_categorical
+from cbd_wrappers.preference import (
+    discrete_preference,
+    fuse_beta,
+    mixture_probs,
+    sample_categorical,
+)
 from cbd_wrappers.smoothing import expected_value
 from cleanrl_cbd.flat_params import FlatParameters
 from cleanrl_cbd.utils import cli, models, runlog
@@ -54,14 +59,14 @@ from cleanrl_cbd.utils.buffers import DiscreteReplayBuffer as ReplayBuffer
 from cleanrl_cbd.utils.checkpoint import Checkpointer
 from cleanrl_cbd.utils.checks import check_dqn_flags as check_args  # noqa: F401 (tests use it)
 from cleanrl_cbd.utils.checks import validate_dqn as validate
-from cleanrl_cbd.utils.cli import AblationArgs, RunArgs, parse_env_kwargs
+from cleanrl_cbd.utils.cli import AblationArgs, BeliefArgs, RunArgs, parse_env_kwargs
 from cleanrl_cbd.utils.episodes import EpisodeLog, first_episode_returns
 from cleanrl_cbd.utils.perf import OneThread
 from cleanrl_cbd.utils.progress import Progress
 
 
 @dataclass
-class Args(AblationArgs, RunArgs):
+class Args(BeliefArgs, AblationArgs, RunArgs):
     """Train CBDQ (Cognitive Belief-Driven Q-learning) on a Gymnasium env with discrete actions,
     or, with --no-cbd, its DQN baseline on the same code (--double, --dueling). A run writes
     config.json, metrics.jsonl and TensorBoard logs into --output-dir/<run name>."""
@@ -304,6 +309,16 @@ class QNetwork(nn.Module):
         return self.head(h)
 
 
+def belief_beta(
+    args: Args, store: Any, beta: float, categories: Any, device: torch.device
+) -> float | torch.Tensor:
+    """eq. 7's β for rows of these categories: β_t (``--fusion fixed``, the number itself), or
+    each row's β_k = β_t·n_k/(n_k + n₀) (``--fusion evidence``, a (B,) tensor)."""
+    if args.fusion == "fixed":
+        return beta
+    return fuse_beta(beta, store.evidence_torch(categories, device), "evidence", args.fusion_n0)
+
+
 def munchausen_target(
     q_now: torch.Tensor,
     actions: torch.Tensor,
@@ -500,8 +515,10 @@ def main(args: Args) -> runlog.RunResult:
         uniforms = draws[args.num_envs :]
         n_explore = np.count_nonzero(explore_mask)  # each kind of action is made only if used
         if n_explore and args.explore == "belief" and store is not None and beta > 0:
-            prior_now = store.prior_torch(reported_categories(categories))
-            explore_probs = mixture_probs(uniform_policy, prior_now, beta)  # eq. 7, π = Uniform
+            now = reported_categories(categories)
+            prior_now = store.prior_torch(now)
+            beta_now = belief_beta(args, store, beta, now, torch.device("cpu"))
+            explore_probs = mixture_probs(uniform_policy, prior_now, beta_now)  # eq. 7, π = Uniform
             actions = sample_categorical(explore_probs, torch.from_numpy(uniforms)).numpy()
         elif n_explore:  # the uniform draw itself (eq. 7 at β = 0), without torch's overhead
             actions = np.minimum((uniforms * n_actions).astype(np.int64), n_actions - 1)
@@ -518,7 +535,7 @@ def main(args: Args) -> runlog.RunResult:
         global_step += args.num_envs
         episodes.record(global_step, infos)  # one point per finished episode, for every env
         if store is not None:  # CBD: credit (s_t, a_t) to the category s_t was given
-            pairs.act(actions)
+            pairs.act(actions, None, rewards, terminations, truncations)
 
         # TRY NOT TO MODIFY: save data to reply buffer; handle `final_obs`
         real_next_obs = next_obs.copy()
@@ -546,10 +563,12 @@ def main(args: Args) -> runlog.RunResult:
             phase_rewards = torch.as_tensor(rb.rewards[idx], device=device)
             phase_not_done = 1.0 - torch.as_tensor(rb.terminated[idx], device=device)
             phase_prior = None
+            phase_beta: Any = beta
             if store is not None:
                 lookup = rb.next_obs[idx] if args.prior_state == "next" else rb.obs[idx]
                 phase_categories = store.categorize(lookup)
                 phase_prior = store.prior_torch(phase_categories, device)
+                phase_beta = belief_beta(args, store, beta, phase_categories, device)
             tnf = args.target_network_frequency
             chunk_end = 0
             for g in range(args.gradient_steps):
@@ -573,8 +592,11 @@ def main(args: Args) -> runlog.RunResult:
                     else:
                         select_q = q_network(phase_next[rows]) if args.double else target_q
                         prior = None if phase_prior is None else phase_prior[rows]
+                        rows_beta = (
+                            phase_beta if isinstance(phase_beta, float) else phase_beta[rows]
+                        )
                         b = discrete_preference(
-                            select_q, prior, beta, args.smoothing, temp, args.top_k
+                            select_q, prior, rows_beta, args.smoothing, temp, args.top_k
                         )
                         next_value = expected_value(target_q, b)  # Σ_a b(a|s') Q⁻(s', a)
                         td_targets = (
@@ -641,6 +663,8 @@ def main(args: Args) -> runlog.RunResult:
     sps = int(global_step / max(time.time() - start_time - eval_time, 1e-9))
     progress.close()
     if args.save_model:
+        if pairs is not None:
+            pairs.flush(cut=True)  # the run ends: pairs still waiting for a return count too
         meta = {
             "env_id": args.env_id,
             "hidden_sizes": list(args.hidden_sizes),

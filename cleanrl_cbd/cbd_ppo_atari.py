@@ -41,19 +41,25 @@ from gymnasium.vector import VectorEnv
 from torch import Tensor
 
 from cbd_wrappers import BeliefStore, ConstantSchedule, LinearSchedule, reported_categories
-from cbd_wrappers.preference import categorical_entropy, mixture_log_probs, sample_categorical
+from cbd_wrappers.preference import (
+    EVIDENCE_N0,
+    categorical_entropy,
+    fuse_beta,
+    mixture_log_probs,
+    sample_categorical,
+)
 from cleanrl_cbd.utils import cli, models, runlog
 from cleanrl_cbd.utils.checkpoint import Checkpointer
 from cleanrl_cbd.utils.checks import check_ppo_flags as check_args  # noqa: F401 (tests use it)
 from cleanrl_cbd.utils.checks import validate_ppo as validate
-from cleanrl_cbd.utils.cli import AblationArgs, RunArgs
+from cleanrl_cbd.utils.cli import AblationArgs, BeliefArgs, RunArgs
 from cleanrl_cbd.utils.episodes import EpisodeLog, first_episode_returns
 from cleanrl_cbd.utils.perf import SectionTimer
 from cleanrl_cbd.utils.progress import Progress
 
 
 @dataclass
-class Args(AblationArgs, RunArgs):
+class Args(BeliefArgs, AblationArgs, RunArgs):
     """Train CBDPPO (PPO acting on a mix of its policy and per-category beliefs over actions)
     on an Atari game, or, with --no-cbd, plain PPO on the same code. A run writes config.json,
     metrics.jsonl and TensorBoard logs into --output-dir/<run name>."""
@@ -257,9 +263,26 @@ def truncation_bootstrap(
     return bootstrap
 
 
+def belief_beta(
+    store: BeliefStore | None, k: np.ndarray, beta: float, fusion: str, n0: float, device: Any
+) -> float | Tensor:
+    """eq. 7's β for rows of categories ``k``: β_t (``--fusion fixed``, or no store), or each
+    row's β_k = β_t·n_k/(n_k + n₀) (``--fusion evidence``, a (B,) tensor)."""
+    if store is None or fusion == "fixed":
+        return beta
+    return fuse_beta(beta, store.evidence_torch(k, device), "evidence", n0)
+
+
 @torch.no_grad()
 def evaluate(
-    agent: Agent, store: BeliefStore | None, beta: float, envs: VectorEnv, seed: int, epsilon: float
+    agent: Agent,
+    store: BeliefStore | None,
+    beta: float,
+    envs: VectorEnv,
+    seed: int,
+    epsilon: float,
+    fusion: str = "fixed",
+    n0: float = EVIDENCE_N0,
 ) -> list[float]:
     """One episode per eval env, ε-greedy on the argmax of b at β; returns the raw scores. The
     random actions come from a generator of their own seeded with ``seed``: an evaluation never
@@ -273,9 +296,12 @@ def evaluate(
     def policy(obs: np.ndarray) -> np.ndarray:
         log_pi, _ = agent(torch.as_tensor(obs, device=device))
         log_prior = log_uniform
+        beta_k: float | Tensor = beta
         if store is not None:
-            log_prior = store.prior_torch(store.categorize(obs), device).log()
-        greedy = mixture_log_probs(log_pi, log_prior, beta).argmax(dim=1).cpu().numpy()
+            k = store.categorize(obs)
+            log_prior = store.prior_torch(k, device).log()
+            beta_k = belief_beta(store, k, beta, fusion, n0, device)
+        greedy = mixture_log_probs(log_pi, log_prior, beta_k).argmax(dim=1).cpu().numpy()
         explore = rng.random(n) < epsilon  # both draws every step: a fixed stream per seed
         return np.where(explore, rng.integers(n_actions, size=n), greedy)
 
@@ -290,7 +316,9 @@ def eval_only(args: Args) -> runlog.RunResult:
     agent.load_state_dict(model["agent"])
     store = models.beliefs_beside(str(args.load_model), envs)
     beta = float(meta.get("beta", 0.0))
-    scores = evaluate(agent, store, beta, envs, args.seed + 10_000, args.eval_epsilon)
+    fusion = str(meta.get("fusion", "fixed"))
+    n0 = float(meta.get("fusion_n0", EVIDENCE_N0))
+    scores = evaluate(agent, store, beta, envs, args.seed + 10_000, args.eval_epsilon, fusion, n0)
     envs.close()
     name = runlog.default_run_name(args.env_id, "eval", args.seed)
     return models.write_eval_only(args, name, scores)
@@ -393,7 +421,9 @@ def main(args: Args) -> runlog.RunResult:
             return []
         timer.start()
         beta = beta_schedule(step)
-        scores = evaluate(agent, store, beta, eval_envs, args.seed + 10_000, args.eval_epsilon)
+        seed = args.seed + 10_000
+        fusion = (args.fusion, args.fusion_n0)
+        scores = evaluate(agent, store, beta, eval_envs, seed, args.eval_epsilon, *fusion)
         mean = float(np.mean(scores))
         eval_history.append((step, mean))
         record = {runlog.EVAL_KEY: mean, "eval/episodic_return_std": float(np.std(scores))}
@@ -415,23 +445,26 @@ def main(args: Args) -> runlog.RunResult:
             obs[step] = next_obs
             timer.start()
             log_prior = log_uniform
+            beta_k: float | Tensor = beta
             if store is not None:  # CBD: s_t is categorised once, for its prior and for its credit
                 z, categories = store.encode(next_obs_np)
                 pairs.observe(z, categories)
-                log_prior = store.prior_torch(reported_categories(categories), device).log()
+                k = reported_categories(categories)
+                log_prior = store.prior_torch(k, device).log()
+                beta_k = belief_beta(store, k, beta, args.fusion, args.fusion_n0, device)
             timer.lap("categorize")
 
             # ALGO LOGIC: act with b_old = (1 - β) π_old + β P_k and keep log b_old(a)
             with torch.no_grad():
                 log_pi, value = agent(next_obs)
-                log_b = mixture_log_probs(log_pi, log_prior, beta)
+                log_b = mixture_log_probs(log_pi, log_prior, beta_k)
                 # One sampling path for CBD and PPO alike, so β = 0 draws the same numbers.
                 action = sample_categorical(log_b.exp(), torch.rand(args.num_envs, device=device))
                 logprobs[step] = log_b.gather(1, action[:, None]).squeeze(1)
             values[step] = value
             actions[step] = action
             log_priors[step] = log_prior
-            betas[step] = beta
+            betas[step] = beta_k  # the ratio's b_θ uses the β (β_k) of collection time
             action_np = action.cpu().numpy()
             if store is not None:  # checked before the envs move: a bad action changes nothing
                 store.check_actions(action_np, args.num_envs)
@@ -441,7 +474,7 @@ def main(args: Args) -> runlog.RunResult:
             next_obs_np, reward, terminations, truncations, info = envs.step(action_np)
             timer.lap("env")
             if store is not None:  # CBD: credit (s_t, a_t) to the category s_t was given
-                pairs.act(action_np)
+                pairs.act(action_np, None, reward, terminations, truncations)
             timer.lap("observe")
 
             # A lost life is terminal for learning only (EpisodicLife); truncations bootstrap.
@@ -558,6 +591,10 @@ def main(args: Args) -> runlog.RunResult:
     if args.save_model:
         meta = {"env_id": args.env_id, "env_kwargs": cli.parse_env_kwargs(args.env_kwargs)}
         meta["beta"] = float(beta_schedule(global_step))  # the final evaluation's β
+        if args.fusion != "fixed":
+            meta |= {"fusion": args.fusion, "fusion_n0": args.fusion_n0}
+        if pairs is not None:
+            pairs.flush(cut=True)  # the run ends: pairs still waiting for a return count too
         model = {"agent": agent.state_dict(), "optimizer": optimizer.state_dict(), "meta": meta}
         models.save_model(run_dir, model, store)
 

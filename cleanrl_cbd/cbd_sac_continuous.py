@@ -29,20 +29,20 @@ import torch.nn as nn
 import torch.nn.functional as F
 
 from cbd_wrappers import BeliefStore, ConstantSchedule, LinearSchedule, reported_categories
-from cbd_wrappers.preference import gaussian_preference, sample_squashed
+from cbd_wrappers.preference import EVIDENCE_N0, fuse_beta, gaussian_preference, sample_squashed
 from cleanrl_cbd.utils import cli, models, runlog
 from cleanrl_cbd.utils.buffers import ContinuousReplayBuffer as ReplayBuffer
 from cleanrl_cbd.utils.checkpoint import Checkpointer
 from cleanrl_cbd.utils.checks import check_sac_flags as check_args  # noqa: F401 (tests use it)
 from cleanrl_cbd.utils.checks import validate_sac as validate
-from cleanrl_cbd.utils.cli import AblationArgs, RunArgs
+from cleanrl_cbd.utils.cli import AblationArgs, BeliefArgs, RunArgs
 from cleanrl_cbd.utils.episodes import EpisodeLog, first_episode_returns
 from cleanrl_cbd.utils.perf import OneThread
 from cleanrl_cbd.utils.progress import Progress
 
 
 @dataclass
-class Args(AblationArgs, RunArgs):
+class Args(BeliefArgs, AblationArgs, RunArgs):
     """Train CBDSAC (Soft Actor-Critic whose actor is blended with Gaussian beliefs over the
     actions taken in each category of states) on a Gymnasium env with continuous actions, or,
     with --no-cbd, plain SAC on the same code. A run writes config.json, metrics.jsonl and
@@ -107,6 +107,9 @@ class Args(AblationArgs, RunArgs):
     """executed pairs are credited to the store in batches of this many (1: every step)"""
     prior_state: Literal["next", "current"] = "next"
     """belief for the critic target's next action: category of s' (next) or of s (current)"""
+    gaussian_blend: Literal["moment", "precision"] = "moment"
+    """fusion of π and the belief: the moment blend of eqs. 15-16, or the precision-weighted
+    product N(μ_π, σ²_π)^(1−β)·N(μ_k, σ²_k)^β (§7)"""
 
 
 def make_env(args: Args, idx: int, video_dir: str) -> Any:
@@ -144,8 +147,9 @@ Prior = tuple[torch.Tensor, torch.Tensor]  # a belief (μ_k, σ²_k) per row, ea
 
 
 class Actor(nn.Module):
-    def __init__(self, obs_dim: int, action_space: gym.spaces.Box) -> None:
+    def __init__(self, obs_dim: int, action_space: gym.spaces.Box, blend: str = "moment") -> None:
         super().__init__()
+        self.blend = blend  # how get_action fuses π with the belief (gaussian_preference's)
         act_dim = int(np.prod(action_space.shape))
         self.fc1 = nn.Linear(obs_dim, 256)
         self.fc2 = nn.Linear(256, 256)
@@ -166,10 +170,11 @@ class Actor(nn.Module):
         return mean, log_std
 
     def get_action(
-        self, x: torch.Tensor, prior: Prior, beta: float
+        self, x: torch.Tensor, prior: Prior, beta: float | torch.Tensor
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """Sample from the blend b: (action, log b(action|s), deterministic blended-mean action)."""
-        mean, log_std = gaussian_preference(*self(x), *prior, beta)
+        """Sample from the blend b: (action, log b(action|s), deterministic blended-mean action).
+        ``beta`` is β_t or one β_k per row (``--fusion evidence``)."""
+        mean, log_std = gaussian_preference(*self(x), *prior, beta, self.blend)
         return sample_squashed(mean, log_std, self.action_scale, self.action_bias)
 
 
@@ -187,8 +192,29 @@ def belief_prior(store: BeliefStore | None, k: np.ndarray, act_dim: int, device:
     return store.prior_torch(k, device)
 
 
+def belief_beta(
+    store: BeliefStore | None,
+    k: np.ndarray,
+    beta: float,
+    fusion: str,
+    n0: float,
+    device: Any,
+) -> float | torch.Tensor:
+    """eq. 7's β for rows of categories ``k``: β_t (``--fusion fixed``, or no store), or each
+    row's β_k = β_t·n_k/(n_k + n₀) (``--fusion evidence``, a (B,) tensor)."""
+    if store is None or fusion == "fixed":
+        return beta
+    return fuse_beta(beta, store.evidence_torch(k, device), "evidence", n0)
+
+
 def evaluate(
-    actor: Actor, store: BeliefStore | None, envs: gym.vector.VectorEnv, seed: int, beta: float
+    actor: Actor,
+    store: BeliefStore | None,
+    envs: gym.vector.VectorEnv,
+    seed: int,
+    beta: float,
+    fusion: str = "fixed",
+    n0: float = EVIDENCE_N0,
 ) -> list[float]:
     """One episode per eval env with the blended mean action tanh(μ_b)·scale + bias.
 
@@ -198,10 +224,12 @@ def evaluate(
     device = actor.action_scale.device
 
     def policy(obs: np.ndarray) -> np.ndarray:
-        prior = belief_prior(store, categorize(store, obs), act_dim, device)
+        k = categorize(store, obs)
+        prior = belief_prior(store, k, act_dim, device)
+        beta_k = belief_beta(store, k, beta, fusion, n0, device)
         with torch.no_grad():
             obs_t = torch.as_tensor(obs, dtype=torch.float32, device=device)
-            mean, _ = gaussian_preference(*actor(obs_t), *prior, beta)
+            mean, _ = gaussian_preference(*actor(obs_t), *prior, beta_k, actor.blend)
             action = torch.tanh(mean) * actor.action_scale + actor.action_bias
         return action.cpu().numpy().reshape(len(obs), *envs.single_action_space.shape)
 
@@ -220,10 +248,13 @@ def eval_only(args: Args) -> runlog.RunResult:
     kwargs = cli.parse_env_kwargs(args.env_kwargs) or meta.get("env_kwargs", {})
     envs = make_eval_envs(args.env_id, args.eval_episodes, kwargs)
     obs_dim = int(np.prod(envs.single_observation_space.shape))
-    actor = Actor(obs_dim, envs.single_action_space)
+    actor = Actor(obs_dim, envs.single_action_space, str(meta.get("gaussian_blend", "moment")))
     actor.load_state_dict(model["actor"])
     store = models.beliefs_beside(str(args.load_model), envs)
-    returns = evaluate(actor, store, envs, args.seed + 100_000, float(meta.get("beta", 0.0)))
+    beta = float(meta.get("beta", 0.0))
+    fusion = str(meta.get("fusion", "fixed"))
+    n0 = float(meta.get("fusion_n0", EVIDENCE_N0))
+    returns = evaluate(actor, store, envs, args.seed + 100_000, beta, fusion, n0)
     envs.close()
     name = runlog.default_run_name(args.env_id, "eval", args.seed)
     return models.write_eval_only(args, name, returns)
@@ -268,7 +299,7 @@ def main(args: Args) -> runlog.RunResult:
     obs_dim = int(np.prod(obs_shape))
     act_dim = int(np.prod(action_space.shape))
 
-    actor = Actor(obs_dim, action_space).to(device)
+    actor = Actor(obs_dim, action_space, args.gaussian_blend).to(device)
     qf1 = SoftQNetwork(obs_dim, act_dim).to(device)
     qf2 = SoftQNetwork(obs_dim, act_dim).to(device)
     qf1_target = SoftQNetwork(obs_dim, act_dim).to(device)
@@ -310,7 +341,7 @@ def main(args: Args) -> runlog.RunResult:
     def run_eval(step: int, beta: float) -> list[float]:
         if not args.eval_episodes:
             return []
-        returns = evaluate(actor, store, eval_envs, eval_seed, beta)
+        returns = evaluate(actor, store, eval_envs, eval_seed, beta, args.fusion, args.fusion_n0)
         record = {runlog.EVAL_KEY: float(np.mean(returns))}
         record["eval/episodic_return_std"] = float(np.std(returns))
         logger.log(step, record)
@@ -352,7 +383,8 @@ def main(args: Args) -> runlog.RunResult:
             with torch.no_grad(), one_thread:
                 obs_t = torch.as_tensor(obs, dtype=torch.float32, device=device)
                 prior = belief_prior(store, k, act_dim, device)
-                actions, _, _ = actor.get_action(obs_t, prior, beta)
+                beta_k = belief_beta(store, k, beta, args.fusion, args.fusion_n0, device)
+                actions, _, _ = actor.get_action(obs_t, prior, beta_k)
             actions = actions.cpu().numpy().reshape(args.num_envs, *action_space.shape)
         if store is not None:  # checked before the envs move: a bad action changes nothing
             store.check_actions(actions, args.num_envs)
@@ -363,7 +395,7 @@ def main(args: Args) -> runlog.RunResult:
         progress.at(global_step)
         episodes.record(global_step, infos)
         if store is not None:  # CBD: credit (s_t, a_t) to the category s_t was given
-            pairs.act(actions)
+            pairs.act(actions, None, rewards, terminations, truncations)
 
         # TRY NOT TO MODIFY: save data to reply buffer; handle `final_obs`
         real_next_obs = np.array(next_obs, dtype=np.float32)
@@ -385,8 +417,11 @@ def main(args: Args) -> runlog.RunResult:
             k_obs = categorize(store, data.obs_np) if actor_updated or current else None
             k_target = k_obs if current else categorize(store, data.next_obs_np)
             target_prior = belief_prior(store, k_target, act_dim, device)
+            target_beta = belief_beta(store, k_target, beta, args.fusion, args.fusion_n0, device)
             with torch.no_grad():
-                next_actions, next_log_pi, _ = actor.get_action(data.next_obs, target_prior, beta)
+                next_actions, next_log_pi, _ = actor.get_action(
+                    data.next_obs, target_prior, target_beta
+                )
                 qf1_next = qf1_target(data.next_obs, next_actions)
                 qf2_next = qf2_target(data.next_obs, next_actions)
                 min_qf_next = torch.min(qf1_next, qf2_next) - alpha * next_log_pi
@@ -406,8 +441,9 @@ def main(args: Args) -> runlog.RunResult:
 
             if actor_updated:  # TD3-style delayed update
                 prior = belief_prior(store, k_obs, act_dim, device)
+                obs_beta = belief_beta(store, k_obs, beta, args.fusion, args.fusion_n0, device)
                 for _ in range(args.policy_frequency):  # compensate for the delay
-                    pi, log_pi, _ = actor.get_action(data.obs, prior, beta)
+                    pi, log_pi, _ = actor.get_action(data.obs, prior, obs_beta)
                     qf1_pi = qf1(data.obs, pi)
                     qf2_pi = qf2(data.obs, pi)
                     min_qf_pi = torch.min(qf1_pi, qf2_pi)
@@ -419,7 +455,7 @@ def main(args: Args) -> runlog.RunResult:
 
                     if args.autotune:
                         with torch.no_grad():
-                            _, log_pi, _ = actor.get_action(data.obs, prior, beta)
+                            _, log_pi, _ = actor.get_action(data.obs, prior, obs_beta)
                         alpha_loss = (-log_alpha.exp() * (log_pi + target_entropy)).mean()
 
                         a_optimizer.zero_grad()
@@ -466,7 +502,9 @@ def main(args: Args) -> runlog.RunResult:
 
     progress.close()
     if pairs is not None:
-        pairs.flush()  # credit the last pairs before evaluating and saving the beliefs
+        # credit the last pairs before evaluating and saving the beliefs (also those still
+        # waiting for a return: the run ends)
+        pairs.flush(cut=True)
     final_sps = global_step / (time.time() - start_time)
     logger.log(global_step, {runlog.SPS_KEY: int(final_sps)})
     eval_returns = run_eval(global_step, beta)
@@ -477,6 +515,10 @@ def main(args: Args) -> runlog.RunResult:
         if args.autotune:
             model["log_alpha"] = {"log_alpha": log_alpha.detach().cpu()}
         model["meta"] = {"env_id": args.env_id, "env_kwargs": env_kwargs, "beta": float(beta)}
+        if args.gaussian_blend != "moment":  # how evaluation fuses, where not the default
+            model["meta"]["gaussian_blend"] = args.gaussian_blend
+        if args.fusion != "fixed":
+            model["meta"] |= {"fusion": args.fusion, "fusion_n0": args.fusion_n0}
         models.save_model(run_dir, model, store)
 
     envs.close()

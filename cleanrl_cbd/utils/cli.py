@@ -77,7 +77,14 @@ STORE_FIELDS = {
     "var_floor": "cbd_var_floor",
     "prior_count": "cbd_prior_count",
     "ablation": "cbd_ablation",
+    "belief_credit": "belief_credit",
+    "credit_horizon": "credit_horizon",
+    "credit_rate": "credit_rate",
+    "credit_temperature": "credit_temperature",
+    "credit_max_weight": "credit_max_weight",
 }
+# The discount of outcome crediting's returns is the script's own --gamma.
+_CREDIT_GAMMA_FIELD = "gamma"
 
 
 @dataclass
@@ -135,6 +142,36 @@ class AblationArgs:
 
     cbd_ablation: Literal["none", "uniform-prior", "shuffled-categories"] = "none"
     """ablation of CBD: uniform priors, or a random category for each observation"""
+
+
+@dataclass
+class BeliefArgs:
+    """How the store credits executed pairs and how eq. 7 weighs its beliefs, beyond the paper
+    (its Alg. 1 l. 11 and §7), for every script with a store. The defaults are the paper's.
+    Each knob of an option is refused without its option (``--credit-horizon 10`` needs
+    ``--belief-credit outcome``); with ``--no-cbd`` they are checked and unused, like the other
+    store flags.
+
+    Example:
+        >>> BeliefArgs().belief_credit, BeliefArgs().fusion
+        ('frequency', 'fixed')
+    """
+
+    belief_credit: Literal["frequency", "outcome"] = "frequency"
+    """credit each executed pair once (frequency), or by its discounted return against its
+    category's running baseline (outcome: the belief says what did better than usual)"""
+    credit_horizon: int = 100
+    """outcome crediting: the return's horizon H in steps (a pair waits for H rewards)"""
+    credit_temperature: float = 1.0
+    """outcome crediting: τ of the weight exp(normalised advantage / τ) (inf: every weight 1)"""
+    credit_rate: float = 0.01
+    """outcome crediting: the rate of each category's running return baseline, in (0, 1]"""
+    credit_max_weight: float = 20.0
+    """outcome crediting: the largest weight of one pair (>= 1)"""
+    fusion: Literal["fixed", "evidence"] = "fixed"
+    """eq. 7's β: β_t itself (fixed), or per category β_k = β_t·n_k/(n_k + n₀) (evidence)"""
+    fusion_n0: float = 10.0
+    """evidence fusion: n₀, the evidence (pairs) at which a category gets half of β_t"""
 
 
 class MissingPackage(ImportError):
@@ -209,8 +246,14 @@ def parse_env_kwargs(text: str) -> dict[str, Any]:
 
 def store_settings(args: Any) -> dict[str, Any]:
     """The ``BeliefStore`` keyword arguments that ``args`` has flags for (``--n-categories``,
-    ``--cbd-warmup``, ...); the store's defaults stand for the others."""
-    return {key: getattr(args, name) for key, name in STORE_FIELDS.items() if hasattr(args, name)}
+    ``--cbd-warmup``, ...); the store's defaults stand for the others. Outcome crediting
+    discounts with the script's ``--gamma``."""
+    settings = {
+        key: getattr(args, name) for key, name in STORE_FIELDS.items() if hasattr(args, name)
+    }
+    if settings.get("belief_credit") == "outcome":
+        settings["credit_gamma"] = getattr(args, _CREDIT_GAMMA_FIELD)
+    return settings
 
 
 def make_store(
@@ -239,7 +282,33 @@ def check_store_flags(args: Any) -> None:
 
     settings = {"alpha0": 1.0, **store_settings(args)}  # alpha0: Gaussian beliefs have none
     require_positive(args, "cbd_flush_every")
-    BeliefStore.check_settings(**settings, names={k: flag(v) for k, v in STORE_FIELDS.items()})
+    names = {k: flag(v) for k, v in STORE_FIELDS.items()}
+    names["credit_gamma"] = flag(_CREDIT_GAMMA_FIELD)
+    BeliefStore.check_settings(**settings, names=names)
+    check_fusion_flags(args)
+
+
+def check_fusion_flags(args: Any) -> None:
+    """``--fusion`` and ``--fusion-n0`` (and cbd_sac's ``--gaussian-blend``), if ``args`` has
+    them: n₀ finite and > 0, and left at its default unless ``--fusion evidence``."""
+    from cbd_wrappers.preference import EVIDENCE_N0, FUSIONS, GAUSSIAN_BLENDS
+
+    if not hasattr(args, "fusion"):
+        return
+    if args.fusion not in FUSIONS:
+        raise ValueError(f"--fusion must be one of {', '.join(FUSIONS)}, got {args.fusion!r}")
+    n0 = args.fusion_n0
+    if not (math.isfinite(n0) and n0 > 0):
+        raise ValueError(f"--fusion-n0 must be a finite number > 0, got {n0}")
+    if args.fusion == "fixed" and n0 != EVIDENCE_N0:
+        raise ValueError(
+            "--fusion-n0 applies to evidence fusion only: add --fusion evidence, or leave "
+            "--fusion-n0 out"
+        )
+    blend = getattr(args, "gaussian_blend", "moment")
+    if blend not in GAUSSIAN_BLENDS:
+        choices = ", ".join(GAUSSIAN_BLENDS)
+        raise ValueError(f"--gaussian-blend must be one of {choices}, got {blend!r}")
 
 
 # ---------------------------------------------------------------- packages

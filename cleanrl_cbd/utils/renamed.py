@@ -34,13 +34,25 @@ _FREQUENCIES = (
     "its beliefs are action frequencies over discrete actions, with no variance: --cbd-alpha0 "
     "(their Dirichlet pseudo-count) sets their prior"
 )
+_NO_GAUSSIANS = (
+    "its beliefs are action frequencies, fused by eq. 7's mixture: only cbd_sac_continuous "
+    "fuses two Gaussians"
+)
 NOT_HERE: dict[str, dict[str, str]] = {
     "cbd_sac_continuous": {
         "--cbd-alpha0": "its beliefs are Gaussians over continuous actions, with no Dirichlet "
         "pseudo-count: --cbd-prior-var and --cbd-var-floor set their prior",
     },
-    "cbd_dqn": {"--cbd-prior-var": _FREQUENCIES, "--cbd-var-floor": _FREQUENCIES},
-    "cbd_ppo_atari": {"--cbd-prior-var": _FREQUENCIES, "--cbd-var-floor": _FREQUENCIES},
+    "cbd_dqn": {
+        "--cbd-prior-var": _FREQUENCIES,
+        "--cbd-var-floor": _FREQUENCIES,
+        "--gaussian-blend": _NO_GAUSSIANS,
+    },
+    "cbd_ppo_atari": {
+        "--cbd-prior-var": _FREQUENCIES,
+        "--cbd-var-floor": _FREQUENCIES,
+        "--gaussian-blend": _NO_GAUSSIANS,
+    },
 }
 
 

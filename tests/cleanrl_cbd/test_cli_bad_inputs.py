@@ -73,6 +73,43 @@ GAUSSIAN_STORE_CASES = [
         r"--cbd-alpha0 does not apply to cbd_sac_continuous: .*--cbd-prior-var.*",
     ),
 ]
+# Outcome crediting and evidence fusion: the same flags and rules in every script; a knob
+# without its option is refused, not ignored.
+BELIEF_CASES = [
+    (
+        ["--credit-horizon", "10"],
+        r"--credit-horizon applies to outcome crediting only: set --belief-credit to outcome.*",
+    ),
+    (["--credit-temperature", "inf"], r"--credit-temperature applies to outcome crediting only.*"),
+    (["--credit-rate", "0.1"], r"--credit-rate applies to outcome crediting only.*"),
+    (["--credit-max-weight", "5"], r"--credit-max-weight applies to outcome crediting only.*"),
+    (
+        ["--belief-credit", "outcome", "--credit-horizon", "0"],
+        r"--credit-horizon must be >= 1, got 0",
+    ),
+    (
+        ["--belief-credit", "outcome", "--credit-rate", "0"],
+        r"--credit-rate must be in \(0, 1\], got 0\.0",
+    ),
+    (
+        ["--belief-credit", "outcome", "--credit-temperature", "0"],
+        r"--credit-temperature must be > 0 \(inf: every weight 1\), got 0\.0",
+    ),
+    (
+        ["--belief-credit", "outcome", "--credit-max-weight", "0.5"],
+        r"--credit-max-weight must be finite and >= 1 .*got 0\.5",
+    ),
+    (
+        ["--belief-credit", "outcome", "--gamma", "1.5"],
+        r"--gamma must be in \[0, 1\], got 1\.5",
+    ),
+    (
+        ["--fusion-n0", "5"],
+        r"--fusion-n0 applies to evidence fusion only: add --fusion evidence, or leave .*",
+    ),
+    (["--fusion", "evidence", "--fusion-n0", "0"], r"--fusion-n0 must be a finite number > 0.*"),
+    (["--fusion", "evidence", "--fusion-n0", "inf"], r"--fusion-n0 must be a finite number > 0.*"),
+]
 # Flags every script has.
 RUN_CASES = [
     (["--seed", "-1"], r"--seed must be in \[0, 2\*\*31\), got -1"),
@@ -85,6 +122,15 @@ RUN_CASES = [
 ]
 CASES = [
     *[(script, flags, pattern) for script in SCRIPTS for flags, pattern in STORE_CASES + RUN_CASES],
+    *[(script, flags, pattern) for script in SCRIPTS for flags, pattern in BELIEF_CASES],
+    *[
+        (
+            s,
+            ["--gaussian-blend", "precision"],
+            r"--gaussian-blend does not apply to .*: .*only cbd_sac_continuous fuses two Gaussians",
+        )
+        for s in ("cbd_dqn", "cbd_ppo_atari")
+    ],
     *[(s, f, p) for s in ("cbd_dqn", "cbd_ppo_atari") for f, p in DISCRETE_STORE_CASES],
     *[("cbd_sac_continuous", f, p) for f, p in GAUSSIAN_STORE_CASES],
     ("cbd_dqn", ["--tau", "0"], r"--tau must be in \(0, 1\], got 0\.0"),
