@@ -13,6 +13,16 @@ runs (set at its start, restored when it returns or raises; ``None`` leaves torc
 OpenMP workers spin while they wait, so two learners with two threads each on two cores slowed
 each other about 49x; one thread keeps an MLP-sized learner at speed beside another process.
 
+Outcome crediting (``belief_credit="outcome"``) and evidence fusion (``fusion="evidence"``), the
+same options as the wrappers' and the scripts': the queued pairs travel with each step's
+original (un-normalised) reward, ``terminated`` and ``truncated`` (SB3's ``dones`` split by
+``TimeLimit.truncated``), read by a thin tap on the env that ``collect_rollouts`` steps, and
+wait in a :class:`~cbd_wrappers.outcome.PendingReturns` until their ``credit_horizon``-step
+return, discounted by the algorithm's ``gamma``, is known. The pairs still waiting are not in a
+saved archive (a loaded model starts with none waiting: at most ``credit_horizon`` − 1 pairs
+per env are not credited). ``fusion="evidence"`` blends each row with its category's
+β_k = β_t·n_k/(n_k + ``fusion_n0``) (:func:`~cbd_wrappers.preference.fuse_beta`).
+
 Persistence: SB3's archive is written as usual (the store is excluded from SB3's pickled data),
 then the store is added to the same zip as one more member, ``cbd_beliefs.npz``, written by
 :meth:`cbd_wrappers.BeliefStore.save` (arrays + a JSON header, no pickle). SB3's loader ignores
@@ -34,9 +44,12 @@ from typing import Any
 import numpy as np
 import torch as th
 from gymnasium import spaces
+from stable_baselines3.common.vec_env import VecEnvWrapper
 
+from cbd_wrappers.outcome import PendingReturns
+from cbd_wrappers.preference import EVIDENCE_N0, FUSIONS, fuse_beta
 from cbd_wrappers.schedules import SCHEDULES, Schedule, make_schedule
-from cbd_wrappers.store import BeliefStore
+from cbd_wrappers.store import CREDIT_DEFAULTS, BeliefStore
 
 BELIEFS_MEMBER = "cbd_beliefs.npz"
 # Collected pairs are handed to the store in batches: one batched ``observe`` costs about as much
@@ -64,6 +77,23 @@ def _check_unit(name: str, value: float, *, open_low: bool = False) -> float:
         bounds = "(0, 1]" if open_low else "[0, 1]"
         raise ValueError(f"{name} must be in {bounds}, got {value}")
     return value
+
+
+class _StepTap(VecEnvWrapper):
+    """The env a ``collect_rollouts`` steps, passing each step's rewards, dones and infos to
+    ``hook`` (outcome crediting); everything else is the env's own."""
+
+    def __init__(self, venv: Any, hook: Callable[[Any, Any, Any], None]) -> None:
+        super().__init__(venv)
+        self._hook = hook
+
+    def reset(self) -> Any:
+        return self.venv.reset()
+
+    def step_wait(self) -> Any:
+        obs, rewards, dones, infos = self.venv.step_wait()
+        self._hook(rewards, dones, infos)
+        return obs, rewards, dones, infos
 
 
 class CategoryPriors:
@@ -97,6 +127,16 @@ class CategoryPriors:
         """Discrete: (B, A) probabilities; Box: ``(mean, var)`` (B, D) each, pre-tanh space."""
         return self.store.prior_torch(self.categories(obs), device)
 
+    def fused_beta(
+        self, beta: float, fusion: str, n0: float, device: th.device | str = "cpu"
+    ) -> float | th.Tensor:
+        """eq. 7's β for the rows of the latest lookup: β itself (``fusion="fixed"``), or each
+        row's β_k = β·n_k/(n_k + n₀) (``"evidence"``, a (B,) tensor)."""
+        if fusion == "fixed" or self.last_categories is None:
+            return beta
+        evidence = self.store.evidence_torch(self.last_categories, device)
+        return fuse_beta(beta, evidence, fusion, n0)
+
 
 class CBDMixin:
     """CBD state and plumbing, mixed in before the SB3 algorithm class (``CBDDQN(CBDMixin, DQN)``).
@@ -115,6 +155,12 @@ class CBDMixin:
     store_kwargs: dict[str, Any]
     # Archives saved before the argument existed load with the default.
     threads: int | None = 1
+    belief_credit: str = "frequency"
+    credit_settings: dict[str, Any] = {}  # noqa: RUF012 (replaced per instance, never mutated)
+    fusion: str = "fixed"
+    fusion_n0: float = EVIDENCE_N0
+    gamma: float
+    n_envs: int
 
     # These come from the SB3 algorithm the mixin is combined with.
     observation_space: spaces.Space[Any]
@@ -135,8 +181,40 @@ class CBDMixin:
         belief_forgetting: float,
         store_kwargs: dict[str, Any] | None,
         threads: int | None = 1,
+        belief_credit: str = "frequency",
+        credit_horizon: int = 100,
+        credit_temperature: float = 1.0,
+        credit_rate: float = 0.01,
+        credit_max_weight: float = 20.0,
+        fusion: str = "fixed",
+        fusion_n0: float = EVIDENCE_N0,
     ) -> None:
         self.threads = _check_threads(threads)
+        credit = {
+            "credit_horizon": credit_horizon,
+            "credit_temperature": credit_temperature,
+            "credit_rate": credit_rate,
+            "credit_max_weight": credit_max_weight,
+        }
+        BeliefStore.check_settings(  # the store's own rules for its crediting settings
+            n_categories=1,
+            warmup=1,
+            refit_every=1,
+            alpha0=1.0,
+            decay=1.0,
+            belief_credit=belief_credit,
+            **credit,
+        )
+        self.belief_credit = belief_credit
+        self.credit_settings = credit if belief_credit == "outcome" else {}
+        if fusion not in FUSIONS:
+            raise ValueError(f"fusion must be one of {FUSIONS}, got {fusion!r}")
+        if not 0.0 < float(fusion_n0) < float("inf"):
+            raise ValueError(f"fusion_n0 must be a finite number > 0, got {fusion_n0!r}")
+        if fusion == "fixed" and float(fusion_n0) != EVIDENCE_N0:
+            raise ValueError('fusion_n0 applies to fusion="evidence" only')
+        self.fusion = fusion
+        self.fusion_n0 = float(fusion_n0)
         if int(n_categories) != n_categories or int(n_categories) < 1:
             raise ValueError(f"n_categories must be a positive integer, got {n_categories}")
         self.n_categories = int(n_categories)
@@ -157,6 +235,8 @@ class CBDMixin:
         self.store_kwargs = store_kwargs
         self._cbd_pending: list[tuple[np.ndarray, np.ndarray]] = []
         self._cbd_pending_count = 0
+        self._cbd_steps: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
+        self._cbd_returns: PendingReturns | None = None
 
     def _cbd_setup(self) -> None:
         """Build a fresh store from the env's spaces (called from ``_setup_model``)."""
@@ -167,9 +247,44 @@ class CBDMixin:
             decay=self.belief_forgetting,
             seed=0 if self.seed is None else int(self.seed),
             **self.store_kwargs,
+            **self._cbd_credit_kwargs(),
         )
         self._cbd_pending, self._cbd_pending_count = [], 0
+        self._cbd_steps = []
+        self._cbd_returns = None
+        if self.belief_store.outcome is not None:
+            store = self.belief_store
+            self._cbd_returns = PendingReturns(
+                self.n_envs, store.credit_horizon, store.credit_gamma
+            )
         self._cbd_attach()
+
+    def _cbd_credit_kwargs(self) -> dict[str, Any]:
+        """The store's crediting settings (outcome crediting discounts with ``gamma``)."""
+        if self.belief_credit != "outcome":
+            return {}
+        defaults = {k: v for k, v in CREDIT_DEFAULTS.items() if k != "credit_gamma"}
+        settings = {**defaults, **self.credit_settings}
+        return {"belief_credit": "outcome", "credit_gamma": float(self.gamma), **settings}
+
+    def _cbd_fused_beta(self, beta: float, device: th.device | str = "cpu") -> float | th.Tensor:
+        """β (or the rows' β_k) for the prior the latest lookup handed out."""
+        return self._cbd_priors.fused_beta(beta, self.fusion, self.fusion_n0, device)
+
+    def _cbd_tapped(self, env: Any) -> Any:
+        """``env`` as ``collect_rollouts`` should step it: tapped for its rewards with outcome
+        crediting, itself otherwise."""
+        return env if self._cbd_returns is None else _StepTap(env, self._cbd_stepped)
+
+    def _cbd_stepped(self, rewards: Any, dones: Any, infos: list[dict[str, Any]]) -> None:
+        """One env step's original rewards and episode ends, for outcome crediting."""
+        if self._vec_normalize_env is not None:
+            rewards = self._vec_normalize_env.get_original_reward()
+        done = np.asarray(dones, dtype=bool).reshape(-1)
+        timeout = np.array([bool(info.get("TimeLimit.truncated", False)) for info in infos])
+        truncated = done & timeout
+        reward = np.array(rewards, dtype=np.float64).reshape(-1)
+        self._cbd_steps.append((reward, done & ~truncated, truncated))
 
     def _cbd_attach(self) -> None:
         """(Re)connect the store to whatever uses it; subclasses also wire it into the policy."""
@@ -183,6 +298,8 @@ class CBDMixin:
             "_cbd_priors",
             "_cbd_pending",
             "_cbd_pending_count",
+            "_cbd_steps",
+            "_cbd_returns",
         ]
 
     # ------------------------------------------------------------------ β
@@ -234,7 +351,11 @@ class CBDMixin:
         self._cbd_pending_count += n
 
     def _cbd_flush(self) -> None:
-        """Credit every queued (observation, executed action) pair to the store."""
+        """Credit every queued (observation, executed action) pair to the store (with outcome
+        crediting: those whose return is known; the others wait)."""
+        if self._cbd_returns is not None:
+            self._cbd_flush_outcome()
+            return
         if not self._cbd_pending:
             return
         first = self._cbd_pending[0][0]
@@ -248,6 +369,32 @@ class CBDMixin:
         self._cbd_pending = []
         self._cbd_pending_count = 0
         self.belief_store.observe(obs, act)
+
+    def _cbd_flush_outcome(self) -> None:
+        """The queued steps into the pending returns in one ``push_block``; credit what it
+        releases. A step without its reward (a callback stopped ``collect_rollouts`` between
+        the two) is dropped."""
+        assert self._cbd_returns is not None
+        steps = min(len(self._cbd_pending), len(self._cbd_steps))
+        pending, rewards = self._cbd_pending[:steps], self._cbd_steps[:steps]
+        self._cbd_pending, self._cbd_steps = [], []
+        self._cbd_pending_count = 0
+        if not steps:
+            return
+        payload: dict[str, np.ndarray] = {"a": np.stack([a for _, a in pending])}
+        first = pending[0][0]
+        keys = list(first) if isinstance(first, dict) else None
+        if keys is None:
+            payload["obs"] = np.stack([o for o, _ in pending])
+        else:
+            for key in keys:
+                payload[f"obs.{key}"] = np.stack([o[key] for o, _ in pending])
+        block = [np.stack([step[i] for step in rewards]) for i in range(3)]
+        out = self._cbd_returns.push_block(*block, payload=payload)
+        if not len(out.returns):
+            return
+        obs = out.payload["obs"] if keys is None else {k: out.payload[f"obs.{k}"] for k in keys}
+        self.belief_store.observe(obs, out.payload["a"], returns=out.returns)
 
     # ------------------------------------------------------------------ logging
     def _cbd_record(self, beta: float) -> None:
@@ -407,8 +554,8 @@ class CBDOffPolicyMixin(CBDMixin):
             replay_buffer, buffer_action, new_obs, reward, dones, infos
         )
 
-    def collect_rollouts(self, *args: Any, **kwargs: Any) -> Any:
-        rollout = super().collect_rollouts(*args, **kwargs)  # type: ignore[misc]
+    def collect_rollouts(self, env: Any, *args: Any, **kwargs: Any) -> Any:
+        rollout = super().collect_rollouts(self._cbd_tapped(env), *args, **kwargs)  # type: ignore[misc]
         if self._cbd_pending_count >= FLUSH_EVERY:
             self._cbd_flush()
         return rollout

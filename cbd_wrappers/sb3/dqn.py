@@ -21,7 +21,7 @@ from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.dqn.policies import CnnPolicy, DQNPolicy, MlpPolicy, MultiInputPolicy
 from torch.nn import functional as F
 
-from cbd_wrappers.preference import discrete_preference
+from cbd_wrappers.preference import EVIDENCE_N0, discrete_preference
 from cbd_wrappers.sb3.common import CBDOffPolicyMixin
 from cbd_wrappers.smoothing import SMOOTHINGS, expected_value
 
@@ -48,6 +48,12 @@ class CBDDQN(CBDOffPolicyMixin, DQN):
         spin while they wait: two 2-thread learners on 2 cores slowed each other about 49x, and
         one thread keeps an MLP-sized learner at speed beside another process. The store's own
         BLAS threads are ``store_kwargs["threads"]``.
+    :param belief_credit: ``"frequency"`` (Prop. 4.6) counts each executed pair once;
+        ``"outcome"`` weighs it by its ``credit_horizon``-step return (discounted by ``gamma``)
+        against its category's running baseline (:mod:`cbd_wrappers.outcome`), with
+        ``credit_temperature``, ``credit_rate`` and ``credit_max_weight``.
+    :param fusion: ``"fixed"`` blends with β_t (eq. 7); ``"evidence"`` with each category's
+        β_k = β_t·n_k/(n_k + ``fusion_n0``).
 
     ``"MultiInputPolicy"`` takes ``Dict`` observations; the store categorises SB3's dict
     batches (see :mod:`cbd_wrappers.sb3.common`).
@@ -83,6 +89,13 @@ class CBDDQN(CBDOffPolicyMixin, DQN):
         belief_forgetting: float = 1.0,
         store_kwargs: dict[str, Any] | None = None,
         threads: int | None = 1,
+        belief_credit: str = "frequency",
+        credit_horizon: int = 100,
+        credit_temperature: float = 1.0,
+        credit_rate: float = 0.01,
+        credit_max_weight: float = 20.0,
+        fusion: str = "fixed",
+        fusion_n0: float = EVIDENCE_N0,
         **kwargs: Any,
     ) -> None:
         if smoothing not in SMOOTHINGS:
@@ -105,6 +118,13 @@ class CBDDQN(CBDOffPolicyMixin, DQN):
             belief_forgetting,
             store_kwargs,
             threads,
+            belief_credit,
+            credit_horizon,
+            credit_temperature,
+            credit_rate,
+            credit_max_weight,
+            fusion,
+            fusion_n0,
         )
         super().__init__(policy, env, **kwargs)
 
@@ -115,7 +135,8 @@ class CBDDQN(CBDOffPolicyMixin, DQN):
     def _next_value(self, next_q: th.Tensor, prior_obs: th.Tensor, beta: float) -> th.Tensor:
         """Σ_a b(a|s') Q⁻(s', a) for a batch; ``prior_obs`` picks the category of P_k."""
         prior = self._cbd_priors(prior_obs, next_q.device)
-        b = discrete_preference(next_q, prior, beta, self.smoothing, self.temperature)
+        beta_k = self._cbd_fused_beta(beta, next_q.device)  # β_t, or each row's β_k
+        b = discrete_preference(next_q, prior, beta_k, self.smoothing, self.temperature)
         return expected_value(next_q, b)
 
     def train(self, gradient_steps: int, batch_size: int = 100) -> None:

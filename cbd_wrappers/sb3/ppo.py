@@ -42,11 +42,12 @@ from stable_baselines3.common.type_aliases import PyTorchObs
 from stable_baselines3.common.vec_env import VecNormalize
 from torch.distributions import Categorical
 
-from cbd_wrappers.preference import mixture_log_probs
+from cbd_wrappers.preference import EVIDENCE_N0, mixture_log_probs
 from cbd_wrappers.sb3.common import CBDMixin
 
 PriorFn = Callable[[PyTorchObs, th.device], th.Tensor]
 ActFn = Callable[[th.Tensor, "th.Tensor | None"], None]
+FuseFn = Callable[[float, th.device], "float | th.Tensor"]
 
 
 class PreferenceDistribution(CategoricalDistribution):
@@ -65,7 +66,9 @@ class PreferenceDistribution(CategoricalDistribution):
     The entropy is π's (uniform: log 2), not b's.
     """
 
-    def __init__(self, pi: CategoricalDistribution, prior: th.Tensor, beta: float) -> None:
+    def __init__(
+        self, pi: CategoricalDistribution, prior: th.Tensor, beta: float | th.Tensor
+    ) -> None:
         super().__init__(pi.action_dim)
         self.pi = pi.distribution
         logits = self.pi.logits
@@ -88,6 +91,7 @@ class CBDActorCriticPolicy(ActorCriticPolicy):
     cbd_beta: float = 0.0
     cbd_prior: PriorFn | None = None
     cbd_on_act: ActFn | None = None
+    cbd_fuse: FuseFn | None = None  # β_t -> the rows' β (β_k), for the latest prior
 
     def __init__(
         self,
@@ -104,12 +108,18 @@ class CBDActorCriticPolicy(ActorCriticPolicy):
             )
         super().__init__(observation_space, action_space, *args, **kwargs)
         self._cbd_obs_prior: th.Tensor | None = None
+        self._cbd_obs_beta: float | th.Tensor = 0.0
+        self.cbd_last_beta: float | th.Tensor = 0.0  # the β of the latest prior, kept
 
     @contextmanager
     def _preferring(self, obs: PyTorchObs) -> Iterator[th.Tensor | None]:
         # SB3 builds the distribution from the latent alone; b also needs the P_k of ``obs``.
         prior_fn = self.cbd_prior if self.cbd_beta != 0.0 else None
         self._cbd_obs_prior = None if prior_fn is None else prior_fn(obs, self.device)
+        beta: float | th.Tensor = self.cbd_beta
+        if self._cbd_obs_prior is not None and self.cbd_fuse is not None:
+            beta = self.cbd_fuse(beta, self.device)
+        self._cbd_obs_beta = self.cbd_last_beta = beta
         try:
             yield self._cbd_obs_prior
         finally:
@@ -120,7 +130,7 @@ class CBDActorCriticPolicy(ActorCriticPolicy):
         if self._cbd_obs_prior is None:
             return dist
         assert isinstance(dist, CategoricalDistribution)
-        return PreferenceDistribution(dist, self._cbd_obs_prior, self.cbd_beta)
+        return PreferenceDistribution(dist, self._cbd_obs_prior, self._cbd_obs_beta)
 
     def forward(
         self, obs: th.Tensor, deterministic: bool = False
@@ -165,29 +175,48 @@ class CBDPriorColumn:
         super().reset()  # type: ignore[misc]
         n_actions = int(self.action_space.n)  # type: ignore[attr-defined]
         self.priors = np.zeros((self.buffer_size, self.n_envs, n_actions), dtype=np.float32)
+        # The β_k of each step (evidence fusion; unused with a fixed β).
+        self.betas = np.zeros((self.buffer_size, self.n_envs), dtype=np.float32)
         self._staged: np.ndarray | None = None
+        self._staged_beta: np.ndarray | None = None
         self._sampled: tuple[Any, th.Tensor] | None = None  # (observations, priors)
+        self._sampled_beta: th.Tensor | None = None
 
-    def stage_prior(self, prior: th.Tensor | None) -> None:
-        """The (n_envs, A) prior of the step that the next ``add`` stores (None: β = 0)."""
+    def stage_prior(self, prior: th.Tensor | None, beta: Any = None) -> None:
+        """The (n_envs, A) prior of the step that the next ``add`` stores (None: β = 0), and
+        with evidence fusion its (n_envs,) β_k."""
         self._staged = None if prior is None else prior.detach().cpu().numpy()
+        self._staged_beta = None
+        if isinstance(beta, th.Tensor):
+            self._staged_beta = beta.detach().cpu().numpy()
 
     def add(self, *args: Any, **kwargs: Any) -> None:
         if self._staged is not None:
             self.priors[self.pos] = self._staged
             self._staged = None
+        if self._staged_beta is not None:
+            self.betas[self.pos] = self._staged_beta
+            self._staged_beta = None
         super().add(*args, **kwargs)  # type: ignore[misc]
 
     def get(self, batch_size: int | None = None) -> Generator[Any, None, None]:
         if not self.generator_ready:
             # Flattened like SB3 flattens its own arrays, so a minibatch's indices fit both.
             self.priors = self.swap_and_flatten(self.priors)
+            self.betas = self.swap_and_flatten(self.betas)
         yield from super().get(batch_size)  # type: ignore[misc]
 
     def _get_samples(self, batch_inds: np.ndarray, env: VecNormalize | None = None) -> Any:
         samples = super()._get_samples(batch_inds, env)  # type: ignore[misc]
         self._sampled = (samples.observations, self.to_torch(self.priors[batch_inds]))
+        self._sampled_beta = self.to_torch(self.betas[batch_inds]).reshape(-1)
         return samples
+
+    def beta_of(self, beta: float, device: th.device | str = "cpu") -> th.Tensor:
+        """The stored β_k of the latest minibatch (evidence fusion's ratio uses them)."""
+        if self._sampled_beta is None:
+            raise RuntimeError("CBDRolloutBuffer.beta_of answers after a minibatch is sampled")
+        return self._sampled_beta.to(device)
 
     def prior_of(self, obs: PyTorchObs, device: th.device | str = "cpu") -> th.Tensor:
         """The stored priors of the latest minibatch; ``obs`` must be that minibatch's."""
@@ -238,6 +267,12 @@ class CBDPPO(CBDMixin, PPO):
         spin while they wait: two 2-thread learners on 2 cores slowed each other about 49x, and
         one thread keeps an MLP-sized learner at speed beside another process. The store's own
         BLAS threads are ``store_kwargs["threads"]``.
+    :param belief_credit: ``"frequency"`` (Prop. 4.6) counts each executed pair once;
+        ``"outcome"`` weighs it by its ``credit_horizon``-step return (discounted by ``gamma``)
+        against its category's running baseline (:mod:`cbd_wrappers.outcome`), with
+        ``credit_temperature``, ``credit_rate`` and ``credit_max_weight``.
+    :param fusion: ``"fixed"`` blends with β_t (eq. 7); ``"evidence"`` with each category's
+        β_k = β_t·n_k/(n_k + ``fusion_n0``).
 
     ``"MultiInputPolicy"`` (:class:`CBDMultiInputActorCriticPolicy`) takes ``Dict``
     observations, with a :class:`CBDDictRolloutBuffer`.
@@ -270,6 +305,13 @@ class CBDPPO(CBDMixin, PPO):
         belief_forgetting: float = 1.0,
         store_kwargs: dict[str, Any] | None = None,
         threads: int | None = 1,
+        belief_credit: str = "frequency",
+        credit_horizon: int = 100,
+        credit_temperature: float = 1.0,
+        credit_rate: float = 0.01,
+        credit_max_weight: float = 20.0,
+        fusion: str = "fixed",
+        fusion_n0: float = EVIDENCE_N0,
         **kwargs: Any,
     ) -> None:
         self._cbd_configure(
@@ -281,6 +323,13 @@ class CBDPPO(CBDMixin, PPO):
             belief_forgetting,
             store_kwargs,
             threads,
+            belief_credit,
+            credit_horizon,
+            credit_temperature,
+            credit_rate,
+            credit_max_weight,
+            fusion,
+            fusion_n0,
         )
         super().__init__(policy, env, **kwargs)
 
@@ -316,6 +365,7 @@ class CBDPPO(CBDMixin, PPO):
         super()._cbd_attach()
         self.policy.cbd_prior = self._cbd_priors
         self.policy.cbd_beta = self.cbd_beta
+        self.policy.cbd_fuse = None if self.fusion == "fixed" else self._cbd_fused_beta
 
     def _cbd_acted(
         self, buffer: CBDPriorColumn, actions: th.Tensor, prior: th.Tensor | None
@@ -324,7 +374,7 @@ class CBDPPO(CBDMixin, PPO):
         # ``_last_obs`` is what the policy just acted on, and VecNormalize has not stepped since:
         # un-normalising it now inverts exactly the statistics that normalised it.
         self._cbd_queue(self._cbd_raw_obs(self._last_obs), actions.cpu().numpy().reshape(-1))
-        buffer.stage_prior(prior)
+        buffer.stage_prior(prior, self.policy.cbd_last_beta)
 
     def collect_rollouts(
         self, env: Any, callback: Any, rollout_buffer: RolloutBuffer, n_rollout_steps: int
@@ -335,7 +385,8 @@ class CBDPPO(CBDMixin, PPO):
         self.policy.cbd_beta = self.cbd_beta  # β too stays fixed for the rollout and its training
         self.policy.cbd_on_act = partial(self._cbd_acted, rollout_buffer)
         try:
-            return super().collect_rollouts(env, callback, rollout_buffer, n_rollout_steps)
+            tapped = self._cbd_tapped(env)  # outcome crediting reads each step's rewards
+            return super().collect_rollouts(tapped, callback, rollout_buffer, n_rollout_steps)
         finally:
             self.policy.cbd_on_act = None
 
@@ -344,8 +395,12 @@ class CBDPPO(CBDMixin, PPO):
         buffer = self.rollout_buffer
         assert isinstance(buffer, CBDPriorColumn)
         self.policy.cbd_prior = buffer.prior_of
+        fuse = self.policy.cbd_fuse
+        if fuse is not None:  # and with the β_k they acted with (evidence fusion)
+            self.policy.cbd_fuse = buffer.beta_of
         try:
             super().train()
         finally:
             self.policy.cbd_prior = self._cbd_priors
+            self.policy.cbd_fuse = fuse
         self._cbd_record(self.policy.cbd_beta)

@@ -29,10 +29,11 @@ from stable_baselines3.common.torch_layers import (
 from stable_baselines3.common.type_aliases import PyTorchObs
 from stable_baselines3.sac.policies import Actor, SACPolicy
 
-from cbd_wrappers.preference import gaussian_preference
+from cbd_wrappers.preference import EVIDENCE_N0, GAUSSIAN_BLENDS, gaussian_preference
 from cbd_wrappers.sb3.common import CBDOffPolicyMixin
 
 PriorFn = Callable[[PyTorchObs, th.device], tuple[th.Tensor, th.Tensor]]
+FuseFn = Callable[[float, th.device], "float | th.Tensor"]
 
 
 class CBDActor(Actor):
@@ -44,6 +45,8 @@ class CBDActor(Actor):
 
     cbd_beta: float = 0.0
     cbd_prior: PriorFn | None = None
+    cbd_fuse: FuseFn | None = None  # β_t -> the rows' β (β_k), for the latest prior
+    cbd_blend: str = "moment"
 
     def get_action_dist_params(
         self, obs: PyTorchObs
@@ -54,7 +57,10 @@ class CBDActor(Actor):
             # β = 0 is SAC's actor: no categorisation, no store lookup on the hot path.
             return mean, log_std, kwargs
         prior_mean, prior_var = self.cbd_prior(obs, mean.device)
-        mean, log_std = gaussian_preference(mean, log_std, prior_mean, prior_var, beta)
+        beta_k = beta if self.cbd_fuse is None else self.cbd_fuse(beta, mean.device)
+        mean, log_std = gaussian_preference(
+            mean, log_std, prior_mean, prior_var, beta_k, self.cbd_blend
+        )
         return mean, log_std, kwargs
 
 
@@ -107,6 +113,14 @@ class CBDSAC(CBDOffPolicyMixin, SAC):
         spin while they wait: two 2-thread learners on 2 cores slowed each other about 49x, and
         one thread keeps an MLP-sized learner at speed beside another process. The store's own
         BLAS threads are ``store_kwargs["threads"]``.
+    :param belief_credit: ``"frequency"`` (Prop. 4.6) counts each executed pair once;
+        ``"outcome"`` weighs it by its ``credit_horizon``-step return (discounted by ``gamma``)
+        against its category's running baseline (:mod:`cbd_wrappers.outcome`), with
+        ``credit_temperature``, ``credit_rate`` and ``credit_max_weight``.
+    :param fusion: ``"fixed"`` blends with β_t (eq. 7); ``"evidence"`` with each category's
+        β_k = β_t·n_k/(n_k + ``fusion_n0``).
+    :param gaussian_blend: ``"moment"`` (eqs. 15-16) or ``"precision"``, the
+        precision-weighted product of π and the belief (§7).
 
     The prior is looked up at the category of the state the actor is evaluated in (s for acting
     and the actor loss, s' for the critic target). gSDE is not supported.
@@ -142,6 +156,14 @@ class CBDSAC(CBDOffPolicyMixin, SAC):
         belief_forgetting: float = 1.0,
         store_kwargs: dict[str, Any] | None = None,
         threads: int | None = 1,
+        belief_credit: str = "frequency",
+        credit_horizon: int = 100,
+        credit_temperature: float = 1.0,
+        credit_rate: float = 0.01,
+        credit_max_weight: float = 20.0,
+        fusion: str = "fixed",
+        fusion_n0: float = EVIDENCE_N0,
+        gaussian_blend: str = "moment",
         **kwargs: Any,
     ) -> None:
         self._cbd_configure(
@@ -153,7 +175,19 @@ class CBDSAC(CBDOffPolicyMixin, SAC):
             belief_forgetting,
             store_kwargs,
             threads,
+            belief_credit,
+            credit_horizon,
+            credit_temperature,
+            credit_rate,
+            credit_max_weight,
+            fusion,
+            fusion_n0,
         )
+        if gaussian_blend not in GAUSSIAN_BLENDS:
+            raise ValueError(
+                f"gaussian_blend must be one of {GAUSSIAN_BLENDS}, got {gaussian_blend!r}"
+            )
+        self.gaussian_blend = gaussian_blend
         super().__init__(policy, env, **kwargs)
 
     def _setup_model(self) -> None:
@@ -169,6 +203,8 @@ class CBDSAC(CBDOffPolicyMixin, SAC):
         super()._cbd_attach()
         self.policy.actor.cbd_prior = self._cbd_priors
         self.policy.actor.cbd_beta = self.cbd_beta
+        self.policy.actor.cbd_fuse = None if self.fusion == "fixed" else self._cbd_fused_beta
+        self.policy.actor.cbd_blend = getattr(self, "gaussian_blend", "moment")
 
     def _on_step(self) -> None:
         super()._on_step()

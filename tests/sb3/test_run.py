@@ -247,7 +247,7 @@ def test_sb3_train_script_writes_what_the_harness_reads(cbd: bool, tmp_path: Any
         net_arch=(16,),
         eval_every=600,
         eval_episodes=2,
-        belief_warmup=200,
+        cbd_warmup=200,
         cbd=cbd,
         output_dir=str(tmp_path),
         run_name="r",
