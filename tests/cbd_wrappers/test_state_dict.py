@@ -215,7 +215,7 @@ def _plain_step(out: tuple[Any, ...]) -> Any:
     "options",
     [
         {"flush_every": 37},
-        {"flush_every": 37, "report": False},
+        {"flush_every": 37, "cbd_info": False},
         {"blend_actions": True, "beta": 0.5, "reads_executed_action": True, "seed": 3},
     ],
 )
