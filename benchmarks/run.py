@@ -75,6 +75,20 @@ def main(argv: list[str] | None = None) -> int:
             allow_off_protocol=args.allow_off_protocol,
         )
     except TunedConfigError as exc:
+        if args.dry_run:  # list what the suite declares, then refuse as a real run would
+            suite = SUITES[args.suite]
+            declared = [
+                r
+                for r in suite.runs()
+                if (not args.env or r.env.env_id in args.env)
+                and (not args.variant or r.variant.name in args.variant)
+                and (not args.seed or r.seed in args.seed)
+            ]
+            print(f"suite {args.suite}: {len(declared)} runs declared (dry run)")
+            if suite.conditional:
+                print(f"  conditional: runs {suite.conditional}")
+            for r in declared:
+                print(f"  {r.rel_dir} ({r.variant.name}, tuned from {r.variant.tuned_from})")
         parser.exit(2, f"error: {exc}\n")
     if not jobs:
         parser.error("the filters select no runs")
@@ -85,6 +99,8 @@ def main(argv: list[str] | None = None) -> int:
         if not is_done(job.run_dir) and key not in published:
             todo.append(job)
     print(f"suite {args.suite}: {len(jobs)} runs, {len(jobs) - len(todo)} already done")
+    if SUITES[args.suite].conditional:
+        print(f"  conditional: runs {SUITES[args.suite].conditional}")
     if published:
         print(f"  ({len(published)} published in {SUITES[args.suite].results_dir}: not run again)")
     if args.dry_run:

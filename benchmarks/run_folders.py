@@ -96,6 +96,50 @@ class RunResult:
         area = np.sum(np.diff(steps) * (returns[1:] + returns[:-1]) / 2.0)
         return float(area / max(steps[-1], 1.0))
 
+    def window_auc(self, start: float, end: float) -> float:
+        """The AUC's trapezoid restricted to [start, end] (env steps), divided by its length.
+
+        The curve is the AUC's: linear between evaluations, held flat from step 0 to the first
+        evaluation (and after the last). A window boundary between two evaluations takes the
+        value interpolated there. NaN without evaluations or for an empty window.
+
+        Example (evaluations at 10k and 20k; the window [0, 15k] holds the flat part up to 10k
+        and half of the ramp to 20k):
+            >>> r = RunResult("E", "V", 0, "", np.array([10_000, 20_000]), np.array([0.0, 10.0]),
+            ...               1.0, True)
+            >>> r.window_auc(0, 15_000), r.window_auc(15_000, 20_000)
+            (0.8333333333333334, 7.5)
+        """
+        if not len(self.eval_returns) or not end > start:
+            return math.nan
+        steps = np.concatenate([[0.0], self.eval_steps.astype(float)])
+        returns = np.concatenate([[self.eval_returns[0]], self.eval_returns])
+        inside = steps[(steps > start) & (steps < end)]
+        grid = np.concatenate([[float(start)], inside, [float(end)]])
+        values = np.interp(grid, steps, returns)
+        area = np.sum(np.diff(grid) * (values[1:] + values[:-1]) / 2.0)
+        return float(area / (end - start))
+
+    def early_eval_auc(self, budget: int, fraction: float) -> float:
+        """:meth:`window_auc` over the first ``fraction`` of the budget, [0, fraction·budget]."""
+        return self.window_auc(0.0, fraction * budget)
+
+    def late_eval_auc(self, budget: int, fraction: float) -> float:
+        """:meth:`window_auc` over the rest of the budget, [fraction·budget, budget]."""
+        return self.window_auc(fraction * budget, float(budget))
+
+    def reaches(self, threshold: float, by_step: float) -> bool:
+        """Whether some evaluation at or before ``by_step`` scores at least ``threshold``.
+
+        Example:
+            >>> r = RunResult("E", "V", 0, "", np.array([100, 200]), np.array([480.0, 500.0]),
+            ...               1.0, True)
+            >>> r.reaches(475.0, 100), r.reaches(490.0, 199), r.reaches(490.0, 200)
+            (True, False, True)
+        """
+        early = self.eval_returns[self.eval_steps <= by_step]
+        return bool(len(early) and np.max(early) >= threshold)
+
     def early_returns(self, budget: int) -> np.ndarray:
         """Returns of the training episodes that end at or before ``STAGE_FRACTION * budget``."""
         return self.train_returns[self.train_steps <= STAGE_FRACTION * budget]

@@ -8,6 +8,9 @@ Example:
     True
     >>> own_knobs("CBDSAC")
     ['beta_final', 'beta_fraction', 'n_categories']
+    >>> own_knobs("M-DQN"), own_knobs("CBDQ+")[len(own_knobs("CBDQ")):]
+    (['munchausen_alpha', 'munchausen_tau'], ['belief_credit', 'credit_horizon', \
+'credit_temperature', 'fusion', 'fusion_n0'])
 """
 
 from __future__ import annotations
@@ -56,6 +59,39 @@ def cbdq_knobs(trial: Any) -> Config:
     return config
 
 
+def credit_and_fusion(trial: Any) -> Config:
+    """The CBD+ options (PROTOCOL.md, "Beyond the paper"): crediting by frequency or by outcome
+    (then its horizon and temperature), fusion fixed or by evidence (then its n₀). The library's
+    defaults stand for what a choice does not use, so the choice (frequency, fixed) is CBD's."""
+    config: Config = {"belief-credit": trial.suggest_categorical("belief_credit", CREDITS)}
+    if config["belief-credit"] == "outcome":
+        config["credit-horizon"] = trial.suggest_categorical("credit_horizon", [25, 100, 400])
+        config["credit-temperature"] = trial.suggest_float("credit_temperature", 0.3, 3.0, log=True)
+    config["fusion"] = trial.suggest_categorical("fusion", FUSIONS)
+    if config["fusion"] == "evidence":
+        config["fusion-n0"] = trial.suggest_float("fusion_n0", 1.0, 1000.0, log=True)
+    return config
+
+
+# The option without knobs first: a name recorder (:func:`own_knobs`) takes the last choice.
+CREDITS = ["frequency", "outcome"]
+FUSIONS = ["fixed", "evidence"]
+
+
+def cbdq_plus_knobs(trial: Any) -> Config:
+    """CBDQ+'s own knobs: CBDQ's exactly, then crediting and fusion."""
+    return {**cbdq_knobs(trial), **credit_and_fusion(trial)}
+
+
+def munchausen_knobs(trial: Any) -> Config:
+    """M-DQN's own knobs: α uniform in [0.5, 0.99], τ log-uniform in [0.003, 0.3] (l₀ = −1,
+    the script's default, is not tuned)."""
+    return {
+        "munchausen-alpha": trial.suggest_float("munchausen_alpha", 0.5, 0.99),
+        "munchausen-tau": trial.suggest_float("munchausen_tau", 0.003, 0.3, log=True),
+    }
+
+
 def sac_shared(trial: Any) -> Config:
     """The search space SAC and CBDSAC share (PROTOCOL.md)."""
     return {
@@ -75,6 +111,15 @@ def cbdsac_knobs(trial: Any) -> Config:
     }
 
 
+def cbdsac_plus_knobs(trial: Any) -> Config:
+    """CBDSAC+'s own knobs: CBDSAC's, crediting and fusion, and the Gaussian blend."""
+    return {
+        **cbdsac_knobs(trial),
+        **credit_and_fusion(trial),
+        "gaussian-blend": trial.suggest_categorical("gaussian_blend", ["moment", "precision"]),
+    }
+
+
 def _none(trial: Any) -> Config:
     return {}
 
@@ -85,8 +130,11 @@ SPACES: dict[str, tuple[Space, Space]] = {
     "Double DQN": (dqn_shared, _none),
     "Expected SARSA": (dqn_shared, softmax_temperature),
     "CBDQ": (dqn_shared, cbdq_knobs),
+    "CBDQ+": (dqn_shared, cbdq_plus_knobs),
+    "M-DQN": (dqn_shared, munchausen_knobs),
     "SAC": (sac_shared, _none),
     "CBDSAC": (sac_shared, cbdsac_knobs),
+    "CBDSAC+": (sac_shared, cbdsac_plus_knobs),
 }
 
 

@@ -120,7 +120,10 @@ class Suite:
     episodes (early returns, late spread), for suites whose claim is about those;
     ``stability_claim`` says, in a sentence, what the paper claims there and what that predicts.
     ``runs_dir`` is where ``benchmarks.run`` writes the suite's runs and ``benchmarks.report``
-    reads them unless ``--runs-dir`` says otherwise.
+    reads them unless ``--runs-dir`` says otherwise. ``early_fraction`` > 0 adds the report's
+    early and late AUC of the eval curve (windows [0, f·budget] and [f·budget, budget]) and the
+    count of runs that reach the env's ``reward_threshold`` by f·budget (the replication's C2
+    and C3). ``conditional`` says, for a suite that runs only under a decision rule, what rule.
     """
 
     name: str
@@ -135,6 +138,8 @@ class Suite:
     stability_claim: str = ""
     tuned: bool = False
     runs_dir: str = RUNS_DIR
+    early_fraction: float = 0.0
+    conditional: str = ""
 
     def __post_init__(self) -> None:
         names = [v.name for v in self.variants]
@@ -438,6 +443,8 @@ SUITES["fair-mujoco"] = Suite(
 # paper's Table 4 Q-family settings for every Q variant, its PPO column for SB3's PPO, script
 # defaults for SAC, report seeds 2000-2004, and nothing tuned.
 PAPER_SEEDS = tuple(range(2000, 2005))
+# The claims' "first 20% of training iterations" (C2) and the rest of training (C3).
+PAPER_EARLY_FRACTION = 0.2
 # Table 4, Q-family column, in cbd_dqn.py's flags. "Training Frequency 1": one gradient step of
 # 64 every env step; "Sync Frequency 50": a hard target copy every 50 gradient steps (the script
 # counts its target period in gradient steps, which here are env steps after learning starts);
@@ -498,6 +505,7 @@ SUITES["paper-classic"] = Suite(
     "PPO column, and CBDQ with one category, on classic control at 500k steps (a quarter of the "
     "paper's 2M); nothing tuned; report seeds 2000-2004.",
     results_dir="benchmarks/results/paper-classic",
+    early_fraction=PAPER_EARLY_FRACTION,
 )
 SUITES["paper-mujoco"] = Suite(
     name="paper-mujoco",
@@ -522,6 +530,68 @@ SUITES["paper-mujoco"] = Suite(
     "PROTOCOL.md): CBDSAC, SAC and CBDSAC with one category at the script's defaults (CleanRL's "
     "SAC; CBDSAC's default β) on four MuJoCo v5 envs at 100k steps; report seeds 2000-2004.",
     results_dir="benchmarks/results/paper-mujoco",
+    early_fraction=PAPER_EARLY_FRACTION,
+)
+
+
+# ---------------------------------------------------------------------------- CBDQ+ and M-DQN
+# benchmarks/PROTOCOL.md, amendment "Beyond the paper — CBDQ+ and Munchausen DQN", fixes these:
+# the fair trial's envs, budgets, evaluations and report seeds; CBDQ+ and M-DQN tuned by their
+# own studies (fair/<env>/CBDQ+, fair/<env>/M-DQN); two ablations on CBDQ+'s configuration.
+FAIR_PLUS_DQN_VARIANTS = (
+    Variant("CBDQ+", DQN_SCRIPT, ("--cbd",), tuned_from="CBDQ+"),
+    Variant("M-DQN", DQN_SCRIPT, ("--no-cbd", "--munchausen"), tuned_from="M-DQN"),
+    Variant("CBDQ+ one category", DQN_SCRIPT, ("--cbd",), "CBDQ+", (("n-categories", 1),)),
+    Variant(
+        "CBDQ+ shuffled categories",
+        DQN_SCRIPT,
+        ("--cbd", "--cbd-ablation", "shuffled-categories"),
+        "CBDQ+",
+    ),
+)
+SUITES["fair-classic-plus"] = Suite(
+    name="fair-classic-plus",
+    envs=FAIR_CLASSIC_ENVS,
+    variants=FAIR_PLUS_DQN_VARIANTS,
+    seeds=tuple(range(1000, 1010)),
+    cbd="CBDQ+",
+    common_args=SUITES["fair-classic"].common_args,
+    description="CBDQ+ (CBDQ with the options of outcome crediting and evidence fusion) and "
+    'Munchausen DQN on classic control (benchmarks/PROTOCOL.md, amendment "Beyond the paper"), '
+    "each tuned by its own Optuna study with the fair trial's 16 trials on tuning seeds 100-102, "
+    "and two ablations of CBDQ+ (one category, shuffled categories) on CBDQ+'s tuned "
+    "configuration; report seeds 1000-1009, compared with the fair trial's baselines.",
+    results_dir="benchmarks/results/fair-classic-plus",
+    tuned=True,
+)
+# Only where the reproduction check of fair-classic's runs fails (PROTOCOL.md): the fair trial's
+# variants again, on the same tuned configurations, from the commit of the plus runs.
+SUITES["fair-classic-plus-baselines"] = replace(
+    SUITES["fair-classic"],
+    name="fair-classic-plus-baselines",
+    description="The fair trial's variants run again on the commit of fair-classic-plus, used "
+    "in its report only where the reproduction check of fair-classic's runs failed "
+    "(benchmarks/PROTOCOL.md).",
+    results_dir="benchmarks/results/fair-classic-plus/baselines",
+    conditional="only if the reproduction check of fair-classic's DQN and CBDQ runs differs",
+)
+SUITES["fair-mujoco-plus"] = Suite(
+    name="fair-mujoco-plus",
+    envs=FAIR_MUJOCO_ENVS[:2],
+    variants=(
+        Variant("CBDSAC+", SAC_SCRIPT, ("--cbd",), tuned_from="CBDSAC+"),
+        Variant("CBDSAC+ one category", SAC_SCRIPT, ("--cbd",), "CBDSAC+", (("n-categories", 1),)),
+    ),
+    seeds=tuple(range(1000, 1005)),
+    cbd="CBDSAC+",
+    common_args=SUITES["fair-mujoco"].common_args,
+    description="CBDSAC+ (CBDSAC with outcome crediting, evidence fusion and the precision "
+    "blend as options) and CBDSAC+ with one category on Hopper-v5 and HalfCheetah-v5, compared "
+    "with fair-mujoco's SAC and CBDSAC; report seeds 1000-1004.",
+    results_dir="benchmarks/results/fair-mujoco-plus",
+    tuned=True,
+    conditional="only if CBDQ+ is better than DQN on the AUC score (P(improvement) CI wholly "
+    "above 0.5) on at least one classic env of fair-classic-plus (PROTOCOL.md, Decision rule)",
 )
 
 

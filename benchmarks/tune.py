@@ -11,6 +11,7 @@ Example:
     python -m benchmarks.tune --env CartPole-v1 --variant CBDQ              # 16 trials
     python -m benchmarks.tune --env Hopper-v5 --variant SAC --jobs 2        # seeds in parallel
     python -m benchmarks.tune --export                                      # every study
+    python -m benchmarks.tune --suite fair-classic-plus --env CartPole-v1 --variant CBDQ+ --dry-run
     python -m benchmarks.tune --env CartPole-v1 --variant CBDQ --backend ray --ray-address auto
 """
 
@@ -27,6 +28,7 @@ from benchmarks.tuning import (
     DEFAULT_STORAGE,
     PLANS,
     counted,
+    dry_run,
     export,
     settings_for,
     study_name,
@@ -35,6 +37,9 @@ from benchmarks.tuning import (
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument(
+        "--suite", default="", choices=["", *PLANS], help="the fair suite that tunes the variant"
+    )
     parser.add_argument("--env", help="env id of the study, e.g. CartPole-v1")
     parser.add_argument("--variant", help=f"tuned variant: one of {sorted(SPACES)}")
     parser.add_argument("--trials", type=int, default=0, help="the study's total (default: plan)")
@@ -48,6 +53,11 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--eval-every", type=int, default=0, help="override the eval interval")
     parser.add_argument("--eval-episodes", type=int, default=0, help="override eval episodes")
     parser.add_argument("--export", action="store_true", help="write the best configurations")
+    parser.add_argument(
+        "--dry-run",
+        action="store_true",
+        help="print the study, its settings and its next trial's command; run nothing",
+    )
     parser.add_argument("--out-dir", default=TUNED_DIR, help="where --export writes")
     backends.add_arguments(
         parser,
@@ -69,6 +79,9 @@ def main(argv: list[str] | None = None) -> int:
     if settings.total_timesteps < 5 * settings.eval_every:
         parser.error("an AUC needs at least 5 evaluations: --eval-every <= budget / 5")
     trials = args.trials or PLANS[settings.suite].trials
+    if args.dry_run:
+        print("\n".join(dry_run(settings, trials, args.storage, args.runs_dir)))
+        return 0
     backend = backends.get_backend(args.backend)
     study = backend.tune_study(
         settings, trials, args.storage, args.runs_dir, backend.options_from(args)

@@ -75,6 +75,11 @@ class TuningPlan:
 PLANS: dict[str, TuningPlan] = {
     "fair-classic": TuningPlan("fair-classic", 16, (100, 101, 102), 5, eval_episodes=10),
     "fair-mujoco": TuningPlan("fair-mujoco", 8, (100, 101), 4, 50_000, 10_000, eval_episodes=5),
+    # PROTOCOL.md, "Beyond the paper": the plus studies follow the fair trial's plans exactly.
+    "fair-classic-plus": TuningPlan("fair-classic-plus", 16, (100, 101, 102), 5, eval_episodes=10),
+    "fair-mujoco-plus": TuningPlan(
+        "fair-mujoco-plus", 8, (100, 101), 4, 50_000, 10_000, eval_episodes=5
+    ),
 }
 
 
@@ -169,16 +174,22 @@ def study_name(env_id: str, variant: str) -> str:
     return f"fair/{env_id}/{variant}"
 
 
-def find_suite(env_id: str, variant: str) -> Suite:
-    """The fair suite that tunes ``variant`` on ``env_id``."""
+def find_suite(env_id: str, variant: str, suite_name: str = "") -> Suite:
+    """The fair suite that tunes ``variant`` on ``env_id`` (``suite_name``: only that one)."""
     for name in PLANS:
+        if suite_name and name != suite_name:
+            continue
         suite = get_suite(name)
         if any(e.env_id == env_id for e in suite.envs) and variant in SPACES:
             names = [v.name for v in suite.variants if v.tuned_from == v.name]
             if variant in names:
                 return suite
-    tuned = ", ".join(f"{p}: {sorted(SPACES)}" for p in PLANS)
-    raise SystemExit(f"{variant!r} on {env_id!r} is not tuned by a fair suite ({tuned})")
+    plans = [p for p in PLANS if not suite_name or p == suite_name]
+    tuned = "; ".join(
+        f"{p}: {[v.name for v in get_suite(p).variants if v.tuned_from == v.name]}" for p in plans
+    )
+    where = f" of suite {suite_name!r}" if suite_name else ""
+    raise SystemExit(f"{variant!r} on {env_id!r} is not tuned by a fair suite{where} ({tuned})")
 
 
 @dataclass(frozen=True)
@@ -226,7 +237,7 @@ def _suite_eval_every(env: EnvSpec) -> int:
 
 def settings_for(args: argparse.Namespace) -> StudySettings:
     """The study's settings: the plan of its fair suite, with the command line's overrides."""
-    suite = find_suite(args.env, args.variant)
+    suite = find_suite(args.env, args.variant, getattr(args, "suite", "") or "")
     plan = PLANS[suite.name]
     env = next(e for e in suite.envs if e.env_id == args.env)
     seeds = tuple(args.seed) if args.seed else plan.seeds
@@ -365,6 +376,61 @@ def tune(
 
 class TrialFailed(RuntimeError):
     """A seed of the trial crashed or logged no evaluation: the trial fails (and counts)."""
+
+
+def dry_run(settings: StudySettings, trials: int, storage: str, runs_dir: str) -> list[str]:
+    """What :func:`tune` would do, as lines, without running or writing anything: the study,
+    its settings, how many of its trials count already, and the command of its next trial's
+    first seed, sampled from a copy of the study in memory (the stored study is only read)."""
+    import optuna
+
+    optuna.logging.set_verbosity(optuna.logging.WARNING)
+    name = study_name(settings.env_id, settings.variant)
+    stored = _stored_trials(storage, name)
+    existing = len(counted(stored))
+    variant = get_suite(settings.suite).variant(settings.variant)
+    sampler = optuna.samplers.TPESampler(
+        seed=SAMPLER_SEED + len(stored), n_startup_trials=settings.startup_trials
+    )
+    copy = optuna.create_study(direction="maximize", sampler=sampler)
+    for t in stored:
+        if t.state == optuna.trial.TrialState.COMPLETE:
+            copy.add_trial(t)
+    trial = copy.ask()
+    flags = suggest(trial, settings.variant)
+    root = os.path.join(runs_dir, settings.env_id.replace("/", "-"), variant.slug)
+    config = TrialConfig(
+        variant,
+        settings.env_id,
+        settings.seeds,
+        settings.total_timesteps,
+        settings.eval_every,
+        settings.eval_episodes,
+        flags,
+        root,
+        len(stored),
+    )
+    import shlex
+
+    issues = settings.protocol_issues(trials)
+    return [
+        f"study {name} in {storage} (suite {settings.suite}; dry run: nothing runs or is written)",
+        f"  {existing} of {trials} trials count already; seeds {list(settings.seeds)}, "
+        f"{settings.total_timesteps:,} steps, an evaluation every {settings.eval_every:,} "
+        f"({settings.eval_episodes} episodes); TPESampler(seed={SAMPLER_SEED}+{len(stored)}, "
+        f"n_startup_trials={settings.startup_trials})",
+        "  "
+        + ("meets benchmarks/PROTOCOL.md" if not issues else "OFF PROTOCOL: " + "; ".join(issues)),
+        f"  next trial ({len(stored)}), its first seed:",
+        "  " + shlex.join(config.jobs()[0].command),
+    ]
+
+
+def _stored_trials(storage: str, name: str) -> list[Any]:
+    """The stored study's trials, read only: none where its SQLite file does not exist."""
+    if storage.startswith("sqlite:///") and not os.path.exists(storage[len("sqlite:///") :]):
+        return []
+    return _trials_of(storage, name)
 
 
 # ---------------------------------------------------------------------------- export
