@@ -366,7 +366,7 @@ class PendingReturns:
         """:meth:`push` for T steps at once, time-major: the same pairs released with the same
         returns, bit for bit, in one vectorised pass (a loop over the H offsets, none over
         steps or samples), so a caller that already holds a batch of pairs (the wrappers'
-        ``PairRows``) pays per batch, not per step.
+        ``PendingPairs``) pays per batch, not per step.
 
         ``rewards``, ``terminated``, ``truncated`` and ``active`` are (T, N) and the payload
         arrays (T, N, ...). The release order is by env, then oldest first (a pair pending from

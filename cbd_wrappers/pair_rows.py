@@ -292,7 +292,8 @@ class PendingPairs:
             self.n_steps = 0
             try:
                 z, k = self._encode_raw(n) if self.raw else (self.z[:n], self.k[:n])
-                t, e = self.row_step[:n], self.row_env[:n]
+                t = self.row_step[:n]
+                e = self.row_env[:n]
                 shape = (steps, self.width)
                 rewards = np.zeros(shape)
                 terminated = np.zeros(shape, dtype=bool)

@@ -99,6 +99,16 @@ class BeliefStore:
     ``prior_count`` (Box actions) is the weight, in pseudo-actions, of ``prior_var`` in each
     category's within-category action variance (see :class:`GaussianBelief`).
 
+    ``belief_credit="outcome"`` weighs each credited pair by its outcome instead of counting it
+    (Alg. 1 l. 11; :mod:`cbd_wrappers.outcome`): :meth:`credit` and :meth:`observe` then take
+    each pair's discounted return (``returns=``), which :class:`PendingPairs` and the wrappers
+    compute from the rewards (``credit_gamma``, ``credit_horizon``), and :attr:`outcome` keeps the
+    per-category baselines (``credit_rate``, ``credit_temperature``, ``credit_max_weight``).
+    :meth:`evidence` is the n_k of evidence fusion. For example::
+
+        store = BeliefStore(obs_space, act_space, belief_credit="outcome", credit_gamma=0.99)
+        store.observe(obs, actions, returns=np.array([1.5, -0.2]))
+
     ``ablation`` selects one of the fair trial's ablations, which ask whether the categories
     matter: ``BeliefStore(..., ablation="uniform-prior")`` (hyphens may replace the
     underscores) builds a :class:`~cbd_wrappers.ablations.UniformPriorStore`, and

@@ -376,8 +376,10 @@ class CBDMixin:
         the two) is dropped."""
         assert self._cbd_returns is not None
         steps = min(len(self._cbd_pending), len(self._cbd_steps))
-        pending, rewards = self._cbd_pending[:steps], self._cbd_steps[:steps]
-        self._cbd_pending, self._cbd_steps = [], []
+        pending = self._cbd_pending[:steps]
+        rewards = self._cbd_steps[:steps]
+        self._cbd_pending = []
+        self._cbd_steps = []
         self._cbd_pending_count = 0
         if not steps:
             return
