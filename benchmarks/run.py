@@ -10,6 +10,8 @@ interrupted suite resumes where it stopped; a half-finished run continues from i
 Example:
     python -m benchmarks.run --suite classic --jobs 2            # local process pool
     python -m benchmarks.run --suite classic --dry-run           # print the commands only
+    python -m benchmarks.run --suite fair-classic --reproduce --into /tmp/check \
+        --env CartPole-v1 --variant DQN --variant CBDQ --seed 1000   # PROTOCOL.md's check
     python -m benchmarks.run --suite classic --backend ray       # pip install "cbd-rl[ray]"
     python -m benchmarks.run --suite classic --backend ray --ray-address auto \\
         --storage-path s3://bucket/sweeps                        # a cluster (backends/ray.py)
@@ -27,6 +29,7 @@ from benchmarks import backends
 from benchmarks.execute import Job as Job  # re-exported: callers found the runner here
 from benchmarks.execute import is_done, plan
 from benchmarks.execute import run_job as run_job  # re-exported, as Job
+from benchmarks.reporting import reproduction
 from benchmarks.reporting.results_data import published_runs
 from benchmarks.suites import SUITES, TUNED_DIR, TunedConfigError
 
@@ -57,8 +60,39 @@ def main(argv: list[str] | None = None) -> int:
         help="accept tuned configurations from studies that did not follow PROTOCOL.md (smoke "
         "tests only; never for reported runs)",
     )
+    parser.add_argument(
+        "--reproduce",
+        action="store_true",
+        help="the reproduction check (PROTOCOL.md, 'Beyond the paper'): run the selected runs "
+        "into --into and compare them with the suite's runs.csv (default: CartPole-v1, DQN "
+        "and CBDQ, seed 1000)",
+    )
+    parser.add_argument("--into", default="", help="--reproduce: the scratch folder for its runs")
+    parser.add_argument(
+        "--record",
+        default=reproduction.RECORD_PATH,
+        help="--reproduce: where its JSON record goes (markdown beside it)",
+    )
     backends.add_arguments(parser)
     args = parser.parse_args(argv)
+    if args.reproduce:
+        if not args.into:
+            parser.error("--reproduce needs --into DIR, a scratch folder outside the suite")
+        try:
+            record = reproduction.check(
+                args.suite,
+                args.into,
+                envs=tuple(args.env) or ("CartPole-v1",),
+                variants=tuple(args.variant) or ("DQN", "CBDQ"),
+                seeds=tuple(args.seed) or (1000,),
+                tuned_dir=args.tuned_dir,
+            )
+        except TunedConfigError as exc:
+            parser.exit(2, f"error: {exc}\n")
+        paths = reproduction.write_record(record, args.record)
+        outcome = "reproduces" if record["reproduces"] else "differs"
+        print(f"{outcome}: record in {' and '.join(paths)}")
+        return 0 if record["reproduces"] else 1
     if args.jobs < 1:
         parser.error("--jobs must be >= 1")
     args.runs_dir = args.runs_dir or SUITES[args.suite].runs_dir

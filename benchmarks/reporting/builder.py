@@ -52,6 +52,7 @@ from benchmarks.reporting.ablations import categories_section
 from benchmarks.reporting.plots import plot_beliefs, plot_curves, plot_training_curves
 from benchmarks.reporting.significance import Comparisons, family_tests, groups, holm_markdown
 from benchmarks.reporting.tuned_section import tuned_section
+from benchmarks.reporting.windows import WINDOW_COLUMNS, window_columns, windows_markdown
 from benchmarks.run_folders import STAGE_FRACTION, TRAIN_KEY, RunResult, sample_std
 from benchmarks.suites import TUNED_DIR, Suite
 from cleanrl_cbd.utils.runlog import PROVENANCE_FILE
@@ -245,7 +246,11 @@ def write_csv(results: list[RunResult], suite: Suite, path: str) -> None:
     ]
     with open(path, "w", newline="", encoding="utf-8") as fh:
         writer = csv.writer(fh)
-        writer.writerow(header + (STABILITY_COLUMNS if suite.stability_stats else []))
+        writer.writerow(
+            header
+            + (STABILITY_COLUMNS if suite.stability_stats else [])
+            + (WINDOW_COLUMNS if suite.early_fraction else [])
+        )
         for r in sorted(results, key=lambda r: (r.env_id, r.variant, r.seed)):
             budget = budgets[r.env_id]
             row = [
@@ -267,6 +272,8 @@ def write_csv(results: list[RunResult], suite: Suite, path: str) -> None:
                     len(r.early_returns(budget)),
                     len(r.late_returns(budget)),
                 ]
+            if suite.early_fraction:
+                row += window_columns(r, budget, suite.early_fraction)
             writer.writerow(row)
 
 
@@ -540,6 +547,8 @@ def _markdown(
     lines += tests_lines or []
     if stability is not None:
         lines += _stability_markdown(suite, envs, budgets, stability, reps)
+    if suite.early_fraction:
+        lines += windows_markdown(suite, results, envs, reps)
     lines += [
         "## Throughput (median SPS over runs, eval time excluded)",
         "",
