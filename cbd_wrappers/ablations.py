@@ -40,7 +40,9 @@ from typing import Any
 import numpy as np
 
 from cbd_wrappers.beliefs import GaussianBelief
-from cbd_wrappers.store import ABLATIONS, BeliefStore
+from cbd_wrappers.store import BeliefStore, store_class
+
+__all__ = ["ShuffledCategoriesStore", "UniformPriorStore", "store_class"]
 
 
 class UniformPriorStore(BeliefStore):
@@ -123,26 +125,3 @@ class ShuffledCategoriesStore(BeliefStore):
     def _restore(self, state: Mapping[str, Any], extra: Any) -> None:
         super()._restore(state, extra)
         self._shuffle_rng = extra
-
-
-_CLASSES: dict[str, type[BeliefStore]] = {
-    "none": BeliefStore,
-    UniformPriorStore.ablation: UniformPriorStore,
-    ShuffledCategoriesStore.ablation: ShuffledCategoriesStore,
-}
-assert tuple(_CLASSES) == ABLATIONS
-
-
-def store_class(ablation: str) -> type[BeliefStore]:
-    """The store class of an ablation's name (hyphens may replace the underscores);
-    ``ValueError`` for another name.
-
-    Example:
-        >>> store_class("shuffled-categories").__name__
-        'ShuffledCategoriesStore'
-    """
-    name = ablation.replace("-", "_") if isinstance(ablation, str) else ablation
-    if name not in _CLASSES:
-        choices = ", ".join(ABLATIONS)
-        raise ValueError(f"ablation must be one of {choices} (hyphens allowed), got {ablation!r}")
-    return _CLASSES[name]

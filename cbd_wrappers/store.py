@@ -16,7 +16,7 @@ import zipfile
 import zlib
 from collections.abc import Mapping
 from functools import partial
-from typing import Any, BinaryIO
+from typing import Any, BinaryIO, ClassVar
 
 import numpy as np
 import torch
@@ -131,12 +131,19 @@ class BeliefStore:
 
     #: The ablation this class implements ("none": CBD itself); see :mod:`cbd_wrappers.ablations`.
     ablation = "none"
+    #: The store class of each ablation's name. A subclass that names its own ``ablation`` adds
+    #: itself when it is defined, so the store never imports the classes it builds; the package
+    #: imports :mod:`cbd_wrappers.ablations`, so every name is here before a store is built.
+    _classes: ClassVar[dict[str, type[BeliefStore]]] = {}
+
+    def __init_subclass__(cls, **kwargs: Any) -> None:
+        super().__init_subclass__(**kwargs)
+        if "ablation" in cls.__dict__:
+            BeliefStore._classes[cls.ablation] = cls
 
     def __new__(cls, *args: Any, ablation: str | None = None, **kwargs: Any) -> BeliefStore:
         """``BeliefStore(..., ablation=name)`` builds the store class of that ablation."""
         if cls is BeliefStore and ablation is not None:
-            from cbd_wrappers.ablations import store_class
-
             return super().__new__(store_class(ablation))
         return super().__new__(cls)
 
@@ -1276,3 +1283,21 @@ def _space_at(meta: dict[str, Any], arrays: dict[str, np.ndarray], prefix: str) 
     if kind == "MultiBinary":
         return spaces.MultiBinary(meta["n"])
     return None  # not rebuildable from the file: the caller must pass it
+
+
+BeliefStore._classes["none"] = BeliefStore
+
+
+def store_class(ablation: str) -> type[BeliefStore]:
+    """The store class of an ablation's name (hyphens may replace the underscores);
+    ``ValueError`` for another name.
+
+    Example:
+        >>> store_class("shuffled-categories").__name__
+        'ShuffledCategoriesStore'
+    """
+    name = ablation.replace("-", "_") if isinstance(ablation, str) else ablation
+    if name not in ABLATIONS or name not in BeliefStore._classes:
+        choices = ", ".join(ABLATIONS)
+        raise ValueError(f"ablation must be one of {choices} (hyphens allowed), got {ablation!r}")
+    return BeliefStore._classes[name]

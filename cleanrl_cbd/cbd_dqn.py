@@ -58,7 +58,7 @@ from cleanrl_cbd.utils import cli, models, runlog
 from cleanrl_cbd.utils.buffers import DiscreteReplayBuffer as ReplayBuffer
 from cleanrl_cbd.utils.checkpoint import Checkpointer
 from cleanrl_cbd.utils.checks import check_dqn_flags as check_args  # noqa: F401 (tests use it)
-from cleanrl_cbd.utils.checks import validate_dqn as validate
+from cleanrl_cbd.utils.checks import validate_dqn
 from cleanrl_cbd.utils.cli import AblationArgs, BeliefArgs, RunArgs, parse_env_kwargs
 from cleanrl_cbd.utils.episodes import EpisodeLog, first_episode_returns
 from cleanrl_cbd.utils.perf import OneThread
@@ -233,6 +233,11 @@ def make_env(
         return env
 
     return thunk
+
+
+def validate(args: Args) -> None:
+    """Every check before anything is written, on the env this script's ``make_env`` makes."""
+    validate_dqn(args, make_env)
 
 
 def make_vector_env(

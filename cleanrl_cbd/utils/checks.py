@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import math
 import os
+from collections.abc import Callable
 from typing import Any
 
 import gymnasium as gym
@@ -84,15 +85,17 @@ def check_munchausen_flags(args: Any) -> None:
         raise ValueError(f"--munchausen-clip (l₀) must be finite and < 0, got {clip}")
 
 
-def validate_dqn(args: Any) -> None:
-    """Everything cbd_dqn checks before it writes: flags, env id, spaces, model file."""
+def validate_dqn(args: Any, make_env: Callable[..., Callable[[], gym.Env]]) -> None:
+    """Everything cbd_dqn checks before it writes: flags, env id, spaces, model file.
+
+    ``make_env`` is the script's own (``make_env(env_id, seed, index, env_kwargs, frame_stack)``
+    returning a thunk), so the spaces checked are those its run will make.
+    """
     check_run_flags(args)
     check_dqn_flags(args)
     env = args.env_id
     if env.startswith("ALE/"):  # frames would pass the space checks, not the Atari protocol
         raise ValueError(f"cbd_dqn does not run Atari: use cbd_ppo_atari.py for {env}")
-    from cleanrl_cbd.cbd_dqn import make_env  # the script's own env, as its run will make it
-
     make = make_env(env, 0, 0, parse_env_kwargs(args.env_kwargs), args.frame_stack)
     obs, act = env_spaces(make, env)
     if not isinstance(act, spaces.Discrete):

@@ -189,3 +189,16 @@ def test_a_saved_ablation_loads_back_as_its_class(ablation: str, cls: type) -> N
             UniformPriorStore.load(buffer) if cls is ShuffledCategoriesStore else (
                 ShuffledCategoriesStore.load(buffer)
             )
+
+
+def test_every_ablation_name_has_its_store_class() -> None:
+    from cbd_wrappers.ablations import store_class
+    from cbd_wrappers.store import ABLATIONS
+
+    assert {name: store_class(name) for name in ABLATIONS} == {
+        "none": BeliefStore,
+        "uniform_prior": UniformPriorStore,
+        "shuffled_categories": ShuffledCategoriesStore,
+    }
+    with pytest.raises(ValueError, match="ablation must be one of"):
+        store_class("no-such-ablation")
