@@ -313,8 +313,9 @@ def test_normalised_weight_by_hand() -> None:
 
 
 def test_weights_are_clipped() -> None:
-    c = OutcomeCredit(n_categories=1, rate=1.0, temperature=1.0, w_min=0.1, w_max=5.0,
-                      normalize=False)  # fmt: skip
+    c = OutcomeCredit(
+        n_categories=1, rate=1.0, temperature=1.0, w_min=0.1, w_max=5.0, normalize=False
+    )
     c.credit(np.array([0]), np.array([0.0]))  # rate 1: the baseline is the last return, 0
     w = c.weights(np.array([0, 0, 0, 0]), np.array([-10.0, -1.0, 1.0, 10.0]))
     # exp(−10) → 0.1, exp(−1), exp(1), exp(10) → 5
@@ -470,8 +471,9 @@ def test_weighted_beliefs_stay_distributions(batches, decay) -> None:
 def test_outcome_weights_are_bounded_and_infinite_temperature_is_frequency(
     batches, normalize, rate
 ) -> None:
-    credit = OutcomeCredit(3, rate=rate, temperature=0.5, w_min=0.05, w_max=8.0,
-                           normalize=normalize)  # fmt: skip
+    credit = OutcomeCredit(
+        3, rate=rate, temperature=0.5, w_min=0.05, w_max=8.0, normalize=normalize
+    )
     flat = OutcomeCredit(3, rate=rate, temperature=math.inf, normalize=normalize)
     freq, outcome = FrequencyBelief(3, 4), FrequencyBelief(3, 4)
     for k, a, g, _ in batches:
@@ -539,11 +541,17 @@ def test_blocks_release_what_steps_release_bit_for_bit(horizon, gamma, n_envs, d
     for stop in cuts:
         sl = slice(start, stop)
         if stop - start == 1 and data.draw(st.booleans()):  # mixing the two calls
-            out = b.push(rewards[start], term[start], trunc[start], active[start],
-                         payload={"t": stamp[start]})  # fmt: skip
+            out = b.push(
+                rewards[start],
+                term[start],
+                trunc[start],
+                active[start],
+                payload={"t": stamp[start]},
+            )
         else:
-            out = b.push_block(rewards[sl], term[sl], trunc[sl], active[sl],
-                               payload={"t": stamp[sl]})  # fmt: skip
+            out = b.push_block(
+                rewards[sl], term[sl], trunc[sl], active[sl], payload={"t": stamp[sl]}
+            )
         assert (b.pending <= horizon - 1).all()
         collect(out, blocks)
         start = stop

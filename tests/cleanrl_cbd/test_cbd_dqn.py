@@ -193,10 +193,15 @@ def test_explore_belief_draws_from_the_prior_at_beta_one(
     monkeypatch.setattr(cbd_dqn, "sample_categorical", recording)
     cbd_dqn.main(
         tiny_args(
-            tmp_path, explore="belief", start_e=1.0, end_e=1.0, beta_start=1.0, beta_final=1.0,
+            tmp_path,
+            explore="belief",
+            start_e=1.0,
+            end_e=1.0,
+            beta_start=1.0,
+            beta_final=1.0,
             beta_schedule="constant",
         )
-    )  # fmt: skip
+    )
     probs = np.concatenate([p for p, _ in drawn])
     assert np.allclose(probs.sum(axis=1), 1.0)
     assert np.abs(probs - 0.5).max() > 0.05  # the fitted beliefs, not the uniform policy
