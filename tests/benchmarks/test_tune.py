@@ -94,16 +94,16 @@ def test_interrupted_trial_is_failed_uncounted_and_requeued(tmp_path) -> None:
 def test_search_spaces_are_shared_and_never_set_identity_flags() -> None:
     for variant in spaces.SPACES:
         study = optuna.create_study(sampler=optuna.samplers.RandomSampler(seed=0))
-        suite = tuning.find_suite(
-            "CartPole-v1" if variant not in ("SAC", "CBDSAC") else "Hopper-v5", variant
-        )
+        sac = spaces.SPACES[variant][0] is spaces.sac_shared
+        suite = tuning.find_suite("Hopper-v5" if sac else "CartPole-v1", variant)
         identity = {a[2:] for a in suite.variant(variant).args if a.startswith("--")}
         for _ in range(20):
             flags = spaces.suggest(study.ask(), variant)
             assert not identity & set(flags), (variant, flags)
-    dqn_family = {v: s for v, (s, _) in spaces.SPACES.items() if v not in ("SAC", "CBDSAC")}
+    sac_family = ("SAC", "CBDSAC", "CBDSAC+")
+    dqn_family = {v: s for v, (s, _) in spaces.SPACES.items() if v not in sac_family}
     assert set(dqn_family.values()) == {spaces.dqn_shared}
-    assert spaces.SPACES["SAC"][0] is spaces.SPACES["CBDSAC"][0]
+    assert {spaces.SPACES[v][0] for v in sac_family} == {spaces.sac_shared}
 
 
 def write_tuned(root, env_id: str, variant: str, flags: dict) -> None:
