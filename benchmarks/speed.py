@@ -183,13 +183,12 @@ def dqn_configs(b: Budgets) -> list[Config]:
     budget = ("--total-timesteps", str(steps), "--learning-starts", str(starts))
     # CleanRL's dqn.py defaults in the script's flags. The script counts its target period in
     # gradient steps: one per 10 env steps, so CleanRL's 500 env steps are 50.
-    cleanrl = (
-        *budget,
-        "--learning-rate", "2.5e-4", "--buffer-size", "10000", "--batch-size", "128",
-        "--hidden-sizes", "120", "84", "--train-frequency", "10", "--gradient-steps", "1",
-        "--target-network-frequency", "50", "--start-e", "1", "--end-e", "0.05",
-        "--exploration-fraction", "0.5", "--eval-every", "0", "--eval-episodes", "1",
-    )  # fmt: skip
+    cleanrl_flags = (
+        "--learning-rate 2.5e-4 --buffer-size 10000 --batch-size 128 --hidden-sizes 120 84"
+        " --train-frequency 10 --gradient-steps 1 --target-network-frequency 50 --start-e 1"
+        " --end-e 0.05 --exploration-fraction 0.5 --eval-every 0 --eval-episodes 1"
+    )
+    cleanrl = (*budget, *cleanrl_flags.split())
     sb3_kwargs = {**SB3_DQN_CLEANRL, "learning_starts": starts}
     sb3 = {"algo": "dqn", "env_id": "CartPole-v1", "steps": steps, "kwargs": sb3_kwargs}
     configs = [

@@ -455,9 +455,13 @@ def test_bootstrap_ci_is_scipys_paired_percentile_bootstrap() -> None:
     diff = lambda a, b, axis: np.mean(a, axis=axis) - np.mean(b, axis=axis)
     ours = stats.bootstrap_ci(diff, x, y, paired=True, reps=2_000, seed=3)
     ref = bootstrap(
-        (np.array(x), np.array(y)), diff, paired=True, n_resamples=2_000, method="percentile",
+        (np.array(x), np.array(y)),
+        diff,
+        paired=True,
+        n_resamples=2_000,
+        method="percentile",
         rng=np.random.default_rng(3),
-    ).confidence_interval  # fmt: skip
+    ).confidence_interval
     assert ours == pytest.approx((ref.low, ref.high))
     assert stats.bootstrap_ci(diff, x, y, paired=True, reps=2_000, seed=3) == ours  # seeded
     # Paired: a shift shared by both samples cancels, so the CI of the difference is a point.
