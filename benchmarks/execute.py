@@ -110,7 +110,11 @@ def run_job(job: Job, cwd: str = REPO_ROOT, launch: Launcher = run_command) -> d
     with open(os.path.join(job.run_dir, name), "w", encoding="utf-8") as fh:
         json.dump(provenance(command, cwd), fh, indent=2)
         fh.write("\n")
-    env = dict(os.environ, OMP_NUM_THREADS="1", MKL_NUM_THREADS="1")
+    # The script imports the checkout whose commit provenance.json records (``cwd``), not the
+    # copy an editable install points at: a worktree of a fixed commit beside the main one
+    # would otherwise run the main one's code under the worktree's commit.
+    python_path = os.pathsep.join(p for p in (cwd, os.environ.get("PYTHONPATH", "")) if p)
+    env = dict(os.environ, OMP_NUM_THREADS="1", MKL_NUM_THREADS="1", PYTHONPATH=python_path)
     start = time.time()
     mode = "a" if resume else "w"
     with open(os.path.join(job.run_dir, LOG_FILE), mode, encoding="utf-8") as log:

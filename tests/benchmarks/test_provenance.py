@@ -36,6 +36,29 @@ def test_the_runner_writes_provenance_into_each_run_folder(tmp_path: Path) -> No
     assert record["nproc"] >= 1
 
 
+def test_the_script_imports_the_checkout_the_runner_records(tmp_path: Path) -> None:
+    """A run from another checkout (a worktree of a fixed commit) must import that checkout's
+    code, whatever an editable install points at."""
+    checkout = tmp_path / "checkout"
+    (checkout / "cbd_wrappers").mkdir(parents=True)
+    (checkout / "cbd_wrappers" / "__init__.py").write_text("")
+    # A script file, as the suites run them: its own folder, not the working directory, is
+    # first on its sys.path.
+    script = tmp_path / "bin" / "report.py"
+    script.parent.mkdir()
+    script.write_text(
+        "import sys, pathlib, cbd_wrappers\n"
+        "pathlib.Path(sys.argv[-1], 'imported').write_text(cbd_wrappers.__file__)\n"
+        "pathlib.Path(sys.argv[-1], 'DONE').write_text('done')\n"
+    )
+    run_dir = tmp_path / "run"
+    command = (sys.executable, str(script), str(run_dir))
+    job = Job(SimpleNamespace(rel_dir="run"), str(run_dir), command)  # type: ignore[arg-type]
+    assert run_job(job, cwd=str(checkout))["status"] == "ok"
+    imported = Path((run_dir / "imported").read_text())
+    assert imported == checkout / "cbd_wrappers" / "__init__.py"
+
+
 def test_code_version_excludes_what_runs_write(tmp_path: Path) -> None:
     def git(*args: str) -> str:
         done = subprocess.run(["git", *args], cwd=tmp_path, check=True, capture_output=True)
