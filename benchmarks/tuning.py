@@ -205,6 +205,26 @@ class StudySettings:
     eval_episodes: int
     startup_trials: int
 
+    def runs_root(self, runs_dir: str) -> str:
+        """Where this study's trials run: ``<runs_dir>/<env>/<variant slug>``."""
+        variant = get_suite(self.suite).variant(self.variant)
+        return os.path.join(runs_dir, self.env_id.replace("/", "-"), variant.slug)
+
+    def trial(self, flags: Config, runs_dir: str, number: int) -> TrialConfig:
+        """Trial ``number`` of this study: its variant with ``flags``, on its env, budget and
+        seeds, in ``runs_dir``."""
+        return TrialConfig(
+            get_suite(self.suite).variant(self.variant),
+            self.env_id,
+            self.seeds,
+            self.total_timesteps,
+            self.eval_every,
+            self.eval_episodes,
+            flags,
+            runs_dir,
+            number,
+        )
+
     def protocol_issues(self, trials: int) -> list[str]:
         """How a study with these settings and ``trials`` counted trials departs from
         PROTOCOL.md (empty when it follows it)."""
@@ -336,22 +356,11 @@ def tune(
 
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     study = open_study(settings, storage)
-    variant = get_suite(settings.suite).variant(settings.variant)
-    root = os.path.join(runs_dir, settings.env_id.replace("/", "-"), variant.slug)
+    root = settings.runs_root(runs_dir)
 
     def objective(trial: Any) -> float:
         flags = suggest(trial, settings.variant)
-        config = TrialConfig(
-            variant,
-            settings.env_id,
-            settings.seeds,
-            settings.total_timesteps,
-            settings.eval_every,
-            settings.eval_episodes,
-            flags,
-            root,
-            trial.number,
-        )
+        config = settings.trial(flags, root, trial.number)
         start = time.time()
         result = run_trial(config, n_jobs, runner)
         trial.set_user_attr("flags", flags)
@@ -388,7 +397,6 @@ def dry_run(settings: StudySettings, trials: int, storage: str, runs_dir: str) -
     name = study_name(settings.env_id, settings.variant)
     stored = _stored_trials(storage, name)
     existing = len(counted(stored))
-    variant = get_suite(settings.suite).variant(settings.variant)
     sampler = optuna.samplers.TPESampler(
         seed=SAMPLER_SEED + len(stored), n_startup_trials=settings.startup_trials
     )
@@ -398,18 +406,8 @@ def dry_run(settings: StudySettings, trials: int, storage: str, runs_dir: str) -
             copy.add_trial(t)
     trial = copy.ask()
     flags = suggest(trial, settings.variant)
-    root = os.path.join(runs_dir, settings.env_id.replace("/", "-"), variant.slug)
-    config = TrialConfig(
-        variant,
-        settings.env_id,
-        settings.seeds,
-        settings.total_timesteps,
-        settings.eval_every,
-        settings.eval_episodes,
-        flags,
-        root,
-        len(stored),
-    )
+    root = settings.runs_root(runs_dir)
+    config = settings.trial(flags, root, len(stored))
     import shlex
 
     issues = settings.protocol_issues(trials)

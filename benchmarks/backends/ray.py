@@ -57,7 +57,7 @@ from benchmarks.run_folders import CHECKPOINT_MANIFEST as MANIFEST
 from benchmarks.run_folders import load_run
 from benchmarks.spaces import suggest
 from benchmarks.suites import get_suite
-from benchmarks.tuning import StudySettings, TrialConfig, run_trial
+from benchmarks.tuning import StudySettings, run_trial
 from cleanrl_cbd.utils.runlog import is_done
 
 T = TypeVar("T")
@@ -339,17 +339,7 @@ def tune_trainable(config: dict[str, Any], settings: dict[str, Any], n_jobs: int
     number = int(config["number"])
     flags = suggest(optuna.trial.FixedTrial(params, number), study.variant)
     work = _work_dir()
-    trial = TrialConfig(
-        get_suite(study.suite).variant(study.variant),
-        study.env_id,
-        study.seeds,
-        study.total_timesteps,
-        study.eval_every,
-        study.eval_episodes,
-        flags,
-        work,
-        number,
-    )
+    trial = study.trial(flags, work, number)
     folder = os.path.join(work, f"trial{number}")
     restored = _restore(folder)
     os.makedirs(folder, exist_ok=True)
