@@ -1,5 +1,6 @@
 """What is committed under benchmarks/results: no file over a megabyte and no raw run folder;
-fair-mujoco's published data gives its committed runs.csv and REPORT.md."""
+the published data of fair-mujoco and of the paper suites give their committed runs.csv,
+REPORT.md and CLAIMS.md."""
 
 from __future__ import annotations
 
@@ -78,3 +79,27 @@ def test_fair_mujocos_report_is_what_its_data_gives(tmp_path: Path) -> None:
         assert (tmp_path / name).read_bytes() == Path(FAIR_MUJOCO, name).read_bytes(), name
     committed = sorted(p.name for p in Path(FAIR_MUJOCO).glob("*.png"))
     assert sorted(p.name for p in tmp_path.glob("*.png")) == committed
+
+
+PAPER_CLASSIC = os.path.join(REPO_ROOT, "benchmarks", "results", "paper-classic")
+
+
+@pytest.mark.slow
+def test_paper_classics_report_is_what_its_data_gives(tmp_path: Path) -> None:
+    """The replication's classic report, as committed, rebuilt from its published data alone."""
+    args = ["--suite", "paper-classic", "--from-data", "--data", PAPER_CLASSIC]
+    notes = os.path.join(PAPER_CLASSIC, "notes.md")
+    assert report.main([*args, "--out", str(tmp_path), "--notes", notes]) == 0
+    for name in ("REPORT.md", "runs.csv"):
+        assert (tmp_path / name).read_bytes() == Path(PAPER_CLASSIC, name).read_bytes(), name
+
+
+@pytest.mark.slow
+def test_claims_md_is_what_the_paper_suites_data_gives(tmp_path: Path) -> None:
+    """CLAIMS.md, as committed, rebuilt from the paper suites' published data alone."""
+    out = tmp_path / "CLAIMS.md"
+    # No run folders (paper-mujoco has no published data yet, so --from-data would refuse it).
+    no_runs = str(tmp_path / "no-runs")
+    assert report.main(["--claims", "--runs-dir", no_runs, "--out", str(out)]) == 0
+    committed = Path(REPO_ROOT, "benchmarks", "results", "paper", "CLAIMS.md")
+    assert out.read_bytes() == committed.read_bytes()
