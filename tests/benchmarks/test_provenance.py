@@ -96,4 +96,11 @@ def test_published_report_runs_are_never_run_again(tmp_path: Path, capsys) -> No
     assert run.main(["--suite", "fair-mujoco", "--runs-dir", str(empty), "--dry-run"]) == 0
     out = capsys.readouterr().out
     assert "60 runs, 60 already done" in out and "cbd_sac_continuous.py" not in out
-    assert results_data.published_runs("paper-classic") == set()  # nothing published yet
+    # A suite reported before the data format existed publishes nothing, so nothing is skipped.
+    assert results_data.published_runs("classic") == set()
+    # A suite filled in over sessions: what its committed manifest holds, and no more.
+    manifest = results_data.read_manifest(
+        os.path.join(REPO_ROOT, "benchmarks/results/paper-classic")
+    )
+    done = {(r["env"], r["variant"], r["seed"]) for r in manifest["runs"] if r["done"]}
+    assert results_data.published_runs("paper-classic") == done and done
