@@ -172,6 +172,27 @@ def holm_adjust(pvalues: Sequence[float]) -> list[float]:
     return adjusted.tolist()
 
 
+def iqm_text(values: np.ndarray, reps: int, n_label: str = "n = ", empty: str = "–") -> str:
+    """A table cell of the finite ``values``: ``IQM [95% CI] (n)``, or with fewer than
+    ``MIN_RUNS_FOR_CI`` runs the IQM and the range, saying there is no CI; ``empty`` without any.
+
+    Example:
+        >>> iqm_text(np.array([1.0, 2.0, np.nan]), reps=100, n_label="n=")
+        '1.5 (n=2; range 1.0–2.0, no CI: n < 5)'
+    """
+    values = values[np.isfinite(values)]
+    if not len(values):
+        return empty
+    value = iqm(values[:, None])
+    if len(values) < MIN_RUNS_FOR_CI:
+        return (
+            f"{value:.1f} ({n_label}{len(values)}; range {values.min():.1f}–{values.max():.1f}, "
+            f"no CI: n < {MIN_RUNS_FOR_CI})"
+        )
+    lo, hi = stratified_bootstrap_ci(iqm, values[:, None], reps=reps)
+    return f"{value:.1f} [{lo:.1f}, {hi:.1f}] ({n_label}{len(values)})"
+
+
 def format_p(p: float) -> str:
     """A p-value with three decimals, or in scientific notation below 0.001.
 

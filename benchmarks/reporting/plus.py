@@ -36,7 +36,7 @@ from benchmarks.core.stats import (
     MIN_RUNS_FOR_CI,
     format_p,
     holm_adjust,
-    iqm,
+    iqm_text,
     mann_whitney_p,
     poi_words,
     probability_of_improvement,
@@ -110,19 +110,6 @@ def _values(scores: Scores, env: str, variant: str, score: str) -> np.ndarray:
     rows = sorted((k[2], v[score]) for k, v in scores.items() if k[:2] == (env, variant))
     array = np.array([v for _, v in rows], dtype=np.float64)
     return array[np.isfinite(array)]
-
-
-def _iqm_cell(values: np.ndarray, reps: int) -> str:
-    if not len(values):
-        return "not run yet (n = 0)"
-    value = iqm(values[:, None])
-    if len(values) < MIN_RUNS_FOR_CI:
-        return (
-            f"{value:.1f} (n = {len(values)}; range {values.min():.1f}–{values.max():.1f}, "
-            f"no CI: n < {MIN_RUNS_FOR_CI})"
-        )
-    lo, hi = stratified_bootstrap_ci(iqm, values[:, None], reps=reps)
-    return f"{value:.1f} [{lo:.1f}, {hi:.1f}] (n = {len(values)})"
 
 
 def comparisons(scores: Scores, reps: int) -> dict[tuple[str, str, str, str], dict[str, Any]]:
@@ -262,7 +249,10 @@ def build_plus_report(
         lines += [f"## {title} score (IQM [95% CI])", "", "| Variant | " + " | ".join(envs) + " |"]
         lines.append("|---" * (len(envs) + 1) + "|")
         for name in variants:
-            cells = [_iqm_cell(_values(scores, env, name, score), reps) for env in envs]
+            cells = [
+                iqm_text(_values(scores, env, name, score), reps, empty="not run yet (n = 0)")
+                for env in envs
+            ]
             lines.append(f"| {name} | " + " | ".join(cells) + " |")
         lines.append("")
     for family, pairs in FAMILIES.items():

@@ -28,7 +28,7 @@ from typing import Any
 
 import numpy as np
 
-from benchmarks.core.stats import MIN_RUNS_FOR_CI, iqm, stratified_bootstrap_ci
+from benchmarks.core.stats import iqm_text
 from benchmarks.run_folders import RunResult
 from benchmarks.suites import Suite
 
@@ -86,20 +86,6 @@ def threshold_count(
     return sum(r.reaches(threshold, fraction * budget) for r in rows), len(rows)
 
 
-def _cell(values: np.ndarray, reps: int) -> str:
-    values = values[np.isfinite(values)]
-    if not len(values):
-        return "–"
-    value = iqm(values[:, None])
-    if len(values) < MIN_RUNS_FOR_CI:
-        return (
-            f"{value:.1f} (n={len(values)}; range {values.min():.1f}–{values.max():.1f}, "
-            f"no CI: n < {MIN_RUNS_FOR_CI})"
-        )
-    lo, hi = stratified_bootstrap_ci(iqm, values[:, None], reps=reps)
-    return f"{value:.1f} [{lo:.1f}, {hi:.1f}] (n={len(values)})"
-
-
 def windows_markdown(
     suite: Suite, results: list[RunResult], envs: list[str], reps: int
 ) -> list[str]:
@@ -127,7 +113,7 @@ def windows_markdown(
                 values = np.array(
                     [run_score(r, score, budgets[env], fraction) for r in rows], dtype=np.float64
                 )
-                cells.append(_cell(values, reps))
+                cells.append(iqm_text(values, reps, n_label="n="))
             lines.append(f"| {variant.name} | " + " | ".join(cells) + " |")
         lines.append("")
     thresholds = {env: reward_threshold(env) for env in envs}
