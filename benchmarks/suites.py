@@ -124,6 +124,8 @@ class Suite:
     early and late AUC of the eval curve (windows [0, f·budget] and [f·budget, budget]) and the
     count of runs that reach the env's ``reward_threshold`` by f·budget (the replication's C2
     and C3). ``conditional`` says, for a suite that runs only under a decision rule, what rule.
+    ``comparisons_rule`` says, in a sentence, where the suite's protocol fixes its families of
+    comparisons; empty where the protocol, fixed before the runs, has no such rule.
     """
 
     name: str
@@ -140,6 +142,7 @@ class Suite:
     runs_dir: str = RUNS_DIR
     early_fraction: float = 0.0
     conditional: str = ""
+    comparisons_rule: str = ""
 
     def __post_init__(self) -> None:
         names = [v.name for v in self.variants]
@@ -490,6 +493,12 @@ PAPER_CLASSIC_VARIANTS = (
     Variant("PPO", SB3_SCRIPT, PAPER_PPO_ARGS),
     Variant("CBDQ one category", DQN_SCRIPT, (*PAPER_Q_ARGS, "--cbd", "--n-categories", "1")),
 )
+PAPER_COMPARISONS_RULE = (
+    "The replication's amendment in `benchmarks/PROTOCOL.md` fixes its verdict families claim "
+    "by claim (C1–C5), and `benchmarks/results/paper/CLAIMS.md` holds those tests and their "
+    "verdicts. The families here are this report's own, one per score over every variant and "
+    "env, so their Holm-adjusted p-values are not CLAIMS.md's: read the verdicts there."
+)
 SUITES["paper-classic"] = Suite(
     name="paper-classic",
     envs=tuple(
@@ -506,6 +515,7 @@ SUITES["paper-classic"] = Suite(
     "paper's 2M); nothing tuned; report seeds 2000-2004.",
     results_dir="benchmarks/results/paper-classic",
     early_fraction=PAPER_EARLY_FRACTION,
+    comparisons_rule=PAPER_COMPARISONS_RULE,
 )
 SUITES["paper-mujoco"] = Suite(
     name="paper-mujoco",
@@ -531,6 +541,7 @@ SUITES["paper-mujoco"] = Suite(
     "SAC; CBDSAC's default β) on four MuJoCo v5 envs at 100k steps; report seeds 2000-2004.",
     results_dir="benchmarks/results/paper-mujoco",
     early_fraction=PAPER_EARLY_FRACTION,
+    comparisons_rule=PAPER_COMPARISONS_RULE,
 )
 
 

@@ -137,6 +137,13 @@ def mann_whitney_p(x: Sequence[float], y: Sequence[float]) -> float:
     if len(np.unique(pooled)) == len(pooled):
         return float(mannwhitneyu(a, b, alternative="two-sided", method="exact").pvalue)
     ranks = rankdata(pooled)
+    if min(len(a), len(b)) == 1:
+        # scipy's permutation test wants two values a side. With one, the n + 1 splits put
+        # that value at each pooled midrank once: the same two-sided p, enumerated.
+        observed = ranks[0] if len(a) == 1 else ranks[-1]
+        below = np.mean(ranks <= observed)
+        above = np.mean(ranks >= observed)
+        return float(min(1.0, 2.0 * min(below, above)))
     result = permutation_test(
         (ranks[: len(a)], ranks[len(a) :]),
         lambda u, v, axis: np.sum(u, axis=axis),

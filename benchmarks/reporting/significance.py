@@ -95,6 +95,11 @@ def family_sizes(tests: Comparisons) -> dict[tuple[str, str], int]:
     return sizes
 
 
+def count_words(n: int) -> str:
+    """'1 comparison', '12 comparisons'."""
+    return f"{n} comparison" if n == 1 else f"{n} comparisons"
+
+
 def holm_markdown(
     suite: Suite, envs: list[str], families: dict[str, tuple[str, ...]], tests: Comparisons
 ) -> list[str]:
@@ -109,8 +114,20 @@ def holm_markdown(
             if (group, score) in sizes:
                 listed.append(
                     f"- {suite.cbd} against its {GROUP_WORDS[group]} ({', '.join(members)}), "
-                    f"{label}: {sizes[group, score]} comparisons (one per env and variant)."
+                    f"{label}: {count_words(sizes[group, score])} (one per env and variant)."
                 )
+    verdicts = (
+        "the P(improvement) CI, and a verdict below whose test does not survive the correction "
+        "says so."
+    )
+    if suite.comparisons_rule:
+        rule = f"{suite.comparisons_rule} *Better* and *worse* follow {verdicts}"
+    else:
+        rule = (
+            "`benchmarks/PROTOCOL.md`, fixed before the runs, has no rule for multiple "
+            f"comparisons, so the tests stand beside its statistics: *better* and *worse* still "
+            f"follow {verdicts}"
+        )
     lines = [
         "## Mann–Whitney tests, Holm-adjusted within each verdict family",
         "",
@@ -122,10 +139,7 @@ def holm_markdown(
         "",
         *listed,
         "",
-        "`benchmarks/PROTOCOL.md`, fixed before the runs, has no rule for multiple "
-        "comparisons, so the tests stand beside its statistics: *better* and *worse* still "
-        "follow the P(improvement) CI, and a verdict below whose test does not survive the "
-        "correction says so.",
+        rule,
         "",
         "| Variant | Score | " + " | ".join(envs) + " |",
         "|---|---" + "|---" * len(envs) + "|",

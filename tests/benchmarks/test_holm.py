@@ -75,6 +75,38 @@ def test_mann_whitney_with_ties_enumerates_every_split() -> None:
     assert stats.mann_whitney_p([1.0] * 5, [1.0] * 5) == pytest.approx(1.0)
 
 
+@pytest.mark.parametrize(
+    ("one", "others", "expected"),
+    [
+        # Midranks of [1, 1, 2, 3, 4]: 1.5, 1.5, 3, 4, 5. The lone 1 sits at 1.5: at or below it
+        # 2 of 5 positions, at or above 5 of 5, so p = 2 × 2/5.
+        ([1.0], [1.0, 2.0, 3.0, 4.0], 0.8),
+        # A lone 500 among CartPole's 500s and three 9s: midranks 5, 5, 5, 2, 2, 2; p = 1.
+        ([500.0], [500.0, 500.0, 9.0, 9.0, 9.0], 1.0),
+        # A lone 0 below 1 and 1: 0 at rank 1 of 3 (1, 2.5, 2.5): p = 2 × 1/3.
+        ([0.0], [1.0, 1.0], 2 / 3),
+        # A lone 13 tied with the top of 2, 3, 5, 8, 13: midrank 5.5, 2 of 6 at or above it.
+        ([13.0], [13.0, 2.0, 3.0, 5.0, 8.0], 2 / 3),
+    ],
+)
+def test_mann_whitney_with_ties_and_one_run_a_side(
+    one: list[float], others: list[float], expected: float
+) -> None:
+    # A cell with one finished run beside a tie: scipy's permutation test refuses one value.
+    assert stats.mann_whitney_p(one, others) == pytest.approx(expected)
+    assert stats.mann_whitney_p(others, one) == pytest.approx(expected)
+
+
+def test_mann_whitney_with_one_run_a_side_agrees_with_scipy_without_ties() -> None:
+    from scipy.stats import mannwhitneyu
+
+    others = [2.0, 3.0, 5.0, 8.0, 13.0]
+    for one in ([1.0], [4.0], [6.0], [20.0]):
+        assert stats.mann_whitney_p(one, others) == pytest.approx(
+            mannwhitneyu(one, others, alternative="two-sided", method="exact").pvalue
+        )
+
+
 def test_the_verdict_families_of_the_fair_suites() -> None:
     assert significance.groups(suites.SUITES["fair-classic"]) == {
         "baselines": ("DQN", "Double DQN", "Expected SARSA"),
@@ -120,3 +152,27 @@ def test_a_verdict_says_whether_it_survives() -> None:
     assert tie.endswith("; Holm-adjusted Mann–Whitney p 1.000 in a family of 4)")
     few = stats.poi_words(1.0, (1.0, 1.0), (3, 3), holm=(0.1, 2))
     assert few.startswith("no difference shown at this budget (n=3 vs 3, too few runs for a CI;")
+
+
+@pytest.mark.parametrize(
+    ("suite", "says", "does_not_say"),
+    [
+        ("fair-mujoco", "has no rule for multiple comparisons", "CLAIMS.md"),
+        ("paper-classic", "CLAIMS.md", "has no rule"),
+        ("paper-mujoco", "CLAIMS.md", "has no rule"),
+    ],
+)
+def test_the_holm_section_says_where_the_protocol_fixes_its_families(
+    suite: str, says: str, does_not_say: str
+) -> None:
+    one = ([1.0, 2.0, 3.0, 4.0, 5.0], [6.0, 7.0, 8.0, 9.0, 10.0])
+    spec = suites.SUITES[suite]
+    other = spec.baselines[0]
+    tests = significance.family_tests(
+        {"baselines": (other,)}, {(other, "final", spec.envs[0].env_id): one}
+    )
+    text = "\n".join(
+        significance.holm_markdown(spec, [spec.envs[0].env_id], {"baselines": (other,)}, tests)
+    )
+    assert says in text and does_not_say not in text
+    assert "final: 1 comparison (one per env and variant)." in text
