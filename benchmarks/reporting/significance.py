@@ -125,7 +125,7 @@ def holm_markdown(
     else:
         rule = (
             "`benchmarks/PROTOCOL.md`, fixed before the runs, has no rule for multiple "
-            f"comparisons, so the tests stand beside its statistics: *better* and *worse* still "
+            "comparisons, so the tests stand beside its statistics: *better* and *worse* still "
             f"follow {verdicts}"
         )
     lines = [
