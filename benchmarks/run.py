@@ -69,12 +69,21 @@ def main(argv: list[str] | None = None) -> int:
     )
     parser.add_argument("--into", default="", help="--reproduce: the scratch folder for its runs")
     parser.add_argument(
+        "--preliminary",
+        action="store_true",
+        help="--reproduce: mark the check preliminary (run before the report runs' commit "
+        f"exists, to plan; it decides nothing) and write it to {reproduction.PRELIMINARY_PATH}",
+    )
+    parser.add_argument(
         "--record",
-        default=reproduction.RECORD_PATH,
-        help="--reproduce: where its JSON record goes (markdown beside it)",
+        default=None,
+        help="--reproduce: where its JSON record goes, markdown beside it (default: "
+        f"{reproduction.RECORD_PATH})",
     )
     backends.add_arguments(parser)
     args = parser.parse_args(argv)
+    if args.preliminary and not args.reproduce:
+        parser.error("--preliminary is a flag of --reproduce")
     if args.reproduce:
         if not args.into:
             parser.error("--reproduce needs --into DIR, a scratch folder outside the suite")
@@ -89,7 +98,11 @@ def main(argv: list[str] | None = None) -> int:
             )
         except TunedConfigError as exc:
             parser.exit(2, f"error: {exc}\n")
-        paths = reproduction.write_record(record, args.record)
+        default_path = reproduction.RECORD_PATH
+        if args.preliminary:
+            record["preliminary"] = True
+            default_path = reproduction.PRELIMINARY_PATH
+        paths = reproduction.write_record(record, args.record or default_path)
         outcome = "reproduces" if record["reproduces"] else "differs"
         print(f"{outcome}: record in {' and '.join(paths)}")
         return 0 if record["reproduces"] else 1

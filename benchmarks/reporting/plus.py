@@ -184,6 +184,7 @@ def build_plus_report(
     from_data: bool = False,
     data_dir: str | None = None,
     record_path: str = reproduction.RECORD_PATH,
+    preliminary_path: str = reproduction.PRELIMINARY_PATH,
     runs_csv: str | None = None,
     tuned_dir: str = TUNED_DIR,
     rerun_dir: str | None = None,
@@ -294,6 +295,9 @@ def build_plus_report(
     for env in envs:
         lines.append(f"| {env} | " + " | ".join(chosen_options(env, tuned_dir)) + " |")
     lines.append("")
+    preliminary = reproduction.read_record(preliminary_path)
+    if preliminary is not None:
+        lines += reproduction.record_markdown(preliminary)
     if record is not None:
         lines += reproduction.record_markdown(record)
     else:

@@ -10,6 +10,11 @@ markdown (by default ``benchmarks/results/fair-classic-plus/reproduction.json`` 
 which the plus report reads (:mod:`benchmarks.reporting.plus`). The check's runs are not report
 runs. The CLI is ``python -m benchmarks.run --suite fair-classic --reproduce --into DIR``.
 
+A *preliminary* check (``--preliminary``) is the same check run before the report runs' commit
+exists, to plan the sessions ahead. Its record is marked and written apart
+(``preliminary-reproduction.json``); the plus report lists it beside the check, which alone
+decides where the baselines come from.
+
 Example:
     >>> compare_row({"final": 500.0, "auc": 312.4567}, {"final": "500.000", "auc": "312.457"})
     ('reproduces', {'final': '500.000', 'auc': '312.457'})
@@ -33,6 +38,7 @@ from benchmarks.run_folders import load_run
 from benchmarks.suites import TUNED_DIR, get_suite
 
 RECORD_PATH = "benchmarks/results/fair-classic-plus/reproduction.json"
+PRELIMINARY_PATH = "benchmarks/results/fair-classic-plus/preliminary-reproduction.json"
 SCORES = ("final", "auc")
 CSV_COLUMNS = {"final": "final_eval_return", "auc": "auc_eval_return"}
 
@@ -123,9 +129,15 @@ def _scores_words(row: dict[str, Any]) -> str:
 def record_markdown(record: dict[str, Any]) -> list[str]:
     """The record as markdown: what ran where, and one row per run."""
     outcome = "reproduce" if record["reproduces"] else "do not all reproduce"
-    lines = [
-        "## Reproduction check",
-        "",
+    preliminary = record.get("preliminary", False)
+    lines = ["## Preliminary reproduction check" if preliminary else "## Reproduction check", ""]
+    if preliminary:
+        lines += [
+            "Run before the report runs' commit existed, to plan the sessions ahead. It is not "
+            "the check the amendment requires, which runs on that commit and alone decides.",
+            "",
+        ]
+    lines += [
         f"The runs below ran on commit `{record['commit']}` ({record['machine']}) into a "
         f"scratch folder outside the suite and were compared with `{record['runs_csv']}` to "
         f"the three decimals it prints: they **{outcome}**. They are not report runs.",

@@ -249,6 +249,13 @@ def test_reproduce_cli_runs_the_check(tmp_path: Path, monkeypatch, capsys) -> No
     assert "reproduces: record in" in capsys.readouterr().out
     with pytest.raises(SystemExit):
         run.main(["--suite", "fair-classic", "--reproduce"])
+    with pytest.raises(SystemExit):
+        run.main(["--suite", "fair-classic", "--preliminary"])
+    preliminary = tmp_path / "p.json"
+    assert run.main([*argv, "--preliminary", "--record", str(preliminary)]) == 0
+    assert reproduction.read_record(str(preliminary))["preliminary"] is True
+    assert "## Preliminary reproduction check" in (tmp_path / "p.md").read_text()
+    assert "preliminary" not in reproduction.read_record(str(record))
 
 
 # ---------------------------------------------------------------------------- the plus report
@@ -291,7 +298,14 @@ def plus_data(tmp_path: Path) -> dict[str, Path]:
     write_tuned(tuned, "CartPole-v1", "CBDQ+", CBDQ_PLUS)
     write_tuned(tuned, "CartPole-v1", "M-DQN", MDQN)
     record = tmp_path / "reproduction.json"
-    return {"runs": runs, "runs_csv": runs_csv, "tuned": tuned, "record": record}
+    preliminary = tmp_path / "preliminary-reproduction.json"
+    return {
+        "runs": runs,
+        "runs_csv": runs_csv,
+        "tuned": tuned,
+        "record": record,
+        "preliminary": preliminary,
+    }
 
 
 def build_plus(tmp_path: Path, data: dict[str, Path], **kwargs) -> tuple[dict, str]:
@@ -301,6 +315,7 @@ def build_plus(tmp_path: Path, data: dict[str, Path], **kwargs) -> tuple[dict, s
         str(out),
         reps=REPS,
         record_path=str(data["record"]),
+        preliminary_path=str(data["preliminary"]),
         runs_csv=str(data["runs_csv"]),
         tuned_dir=str(data["tuned"]),
         rerun_dir=str(tmp_path / "rerun"),
@@ -354,6 +369,7 @@ def test_plus_report_with_the_fair_trials_baselines(tmp_path: Path, plus_data) -
 def test_plus_report_without_the_check_and_from_the_data(tmp_path: Path, plus_data) -> None:
     summary, text = build_plus(tmp_path, plus_data)
     assert summary["baseline_mode"] == "none"
+    assert "Preliminary reproduction check" not in text
     assert "not used yet: the reproduction check has not been run" in text
     assert "P(CBDQ+ > DQN): not available (n = 10 vs 0)" in text
     assert "[13 of 15 tested so far" not in text  # M-DQN and CBDQ+ only: 3 of 15 per env
@@ -379,6 +395,7 @@ def test_plus_report_through_the_cli(tmp_path: Path, plus_data, monkeypatch, cap
             notes,
             from_data,
             record_path=str(plus_data["record"]),
+            preliminary_path=str(plus_data["preliminary"]),
             runs_csv=str(plus_data["runs_csv"]),
             tuned_dir=str(plus_data["tuned"]),
         )
@@ -388,3 +405,25 @@ def test_plus_report_through_the_cli(tmp_path: Path, plus_data, monkeypatch, cap
     argv = ["--suite", "fair-classic-plus", "--runs-dir", str(plus_data["runs"]), "--out", str(out)]
     assert report.main(argv) == 0
     assert "120 runs" in capsys.readouterr().out and (out / "REPORT.md").exists()
+
+
+def test_plus_report_lists_a_preliminary_check_beside_the_check(tmp_path: Path, plus_data) -> None:
+    """A preliminary check is listed, marked, and decides nothing: the baselines still wait for
+    the check on the report runs' commit."""
+    row = {
+        "env": "CartPole-v1",
+        "variant": "DQN",
+        "seed": 1000,
+        "command": "x",
+        "ours": {"final": "2.000", "auc": "2.000"},
+        "published": {"final": "1.000", "auc": "1.000"},
+        "verdict": "differs",
+    }
+    record = {"commit": "abc", "machine": "m", "runs_csv": "r", "reproduces": False, "rows": [row]}
+    plus_data["preliminary"].write_text(json.dumps({**record, "preliminary": True}))
+    summary, text = build_plus(tmp_path, plus_data)
+    assert summary["baseline_mode"] == "none"
+    first, second = text.index("## Preliminary reproduction check"), text.index("Not run yet")
+    assert first < second
+    assert "It is not the check the amendment requires" in text
+    assert "| CartPole-v1 | DQN | 1000 | 2.000 / 1.000 | 2.000 / 1.000 | differs |" in text
