@@ -324,24 +324,25 @@ def build_plus(tmp_path: Path, data: dict[str, Path], **kwargs) -> tuple[dict, s
     return summary, (out / "REPORT.md").read_text()
 
 
-def test_plus_report_with_the_fair_trials_baselines(tmp_path: Path, plus_data) -> None:
-    record = {
-        "commit": "abc123",
-        "machine": "2 cores",
-        "runs_csv": "r",
-        "reproduces": True,
-        "rows": [
-            {
-                "env": "CartPole-v1",
-                "variant": "DQN",
-                "seed": 1000,
-                "command": "x",
-                "ours": {"final": "1.000", "auc": "1.000"},
-                "published": {"final": "1.000", "auc": "1.000"},
-                "verdict": "reproduces",
-            }
-        ],
+def check_record(ours: str, **extra: object) -> dict:
+    """A reproduction record of one DQN run on CartPole-v1 seed 1000 whose scores are both
+    ``ours``, against a published 1.000."""
+    verdict = "reproduces" if ours == "1.000" else "differs"
+    row = {
+        "env": "CartPole-v1",
+        "variant": "DQN",
+        "seed": 1000,
+        "command": "x",
+        "ours": {"final": ours, "auc": ours},
+        "published": {"final": "1.000", "auc": "1.000"},
+        "verdict": verdict,
     }
+    record = {"commit": "abc123", "machine": "2 cores", "runs_csv": "r", "rows": [row]}
+    return {**record, "reproduces": verdict == "reproduces", **extra}
+
+
+def test_plus_report_with_the_fair_trials_baselines(tmp_path: Path, plus_data) -> None:
+    record = check_record("1.000")
     plus_data["record"].write_text(json.dumps(record))
     summary, text = build_plus(tmp_path, plus_data)
     table = summary["comparisons"]
@@ -410,17 +411,8 @@ def test_plus_report_through_the_cli(tmp_path: Path, plus_data, monkeypatch, cap
 def test_plus_report_lists_a_preliminary_check_beside_the_check(tmp_path: Path, plus_data) -> None:
     """A preliminary check is listed, marked, and decides nothing: the baselines still wait for
     the check on the report runs' commit."""
-    row = {
-        "env": "CartPole-v1",
-        "variant": "DQN",
-        "seed": 1000,
-        "command": "x",
-        "ours": {"final": "2.000", "auc": "2.000"},
-        "published": {"final": "1.000", "auc": "1.000"},
-        "verdict": "differs",
-    }
-    record = {"commit": "abc", "machine": "m", "runs_csv": "r", "reproduces": False, "rows": [row]}
-    plus_data["preliminary"].write_text(json.dumps({**record, "preliminary": True}))
+    record = check_record("2.000", preliminary=True)
+    plus_data["preliminary"].write_text(json.dumps(record))
     summary, text = build_plus(tmp_path, plus_data)
     assert summary["baseline_mode"] == "none"
     first, second = text.index("## Preliminary reproduction check"), text.index("Not run yet")
